@@ -1,0 +1,57 @@
+"""``rca``: one command line for every service and tool of the stack.
+
+Each command is a module with ``configure(parser)`` and ``run(args) -> int``,
+imported only when it runs, so ``rca --help`` stays fast and the vehicle-side
+commands never import training code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: command -> (module, one-line help); a new service adds one line here
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("services.router.__main__", "run a Zenoh router for the stack (tcp/127.0.0.1:7447)"),
+    "keys": ("services.tools.keys", "print the key table for a vehicle"),
+    "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),
+    "echo": ("services.tools.echo", "print the messages on a key, decoded"),
+}
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rca", description="Ride comfort-aware navigation for robotic wheelchairs.")
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for name, (_, text) in COMMANDS.items():
+        sub.add_parser(name, help=text, add_help=False)
+    return parser
+
+
+def command_parser(name: str) -> argparse.ArgumentParser:
+    """The full parser of one command (imports its module)."""
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"rca {name}", description=COMMANDS[name][1])
+    module.configure(parser)
+    parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in COMMANDS:
+        args = _top_parser().parse_args(argv)  # prints help or an error for unknown commands
+        if args.version:
+            from importlib.metadata import version
+            print(f"rca {version('rca-nav')}")
+            return 0
+        _top_parser().print_help()
+        return 0 if argv == [] or argv[0] in ("-h", "--help") else 2
+    args = command_parser(argv[0]).parse_args(argv[1:])
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""``rca echo KEY``: print decoded messages on a key, like ``ros2 topic echo``.
+
+Arrays are summarised (dtype and shape), bytes by their length.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+
+import numpy as np
+
+from shared.bus import Bus
+from shared.config import ConfigError
+from shared.service import add_bus_arguments, config_from_args, setup_logging
+
+
+def summarise(value):
+    if isinstance(value, dict):
+        return {k: summarise(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [summarise(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return f"<{value.dtype} array {list(value.shape)}>"
+    if isinstance(value, bytes):
+        return f"<{len(value)} bytes>"
+    return value
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("key", help="key name without the rca/<v>/ prefix, e.g. sensors/imu")
+    parser.add_argument("--count", type=int, default=0, help="exit after N messages (0: never)")
+    parser.add_argument("--timeout", type=float, default=0.0,
+                        help="exit 1 if no message arrives for this many seconds (0: wait)")
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    try:
+        cfg = config_from_args(args)
+    except (ConfigError, ValueError) as exc:
+        print(f"rca echo: {exc}")
+        return 2
+    inbox: queue.Queue = queue.Queue()
+    seen = 0
+    with Bus(cfg, "echo", stats=False) as bus:
+        try:
+            bus.subscribe(args.key, inbox.put)
+        except KeyError as exc:
+            print(f"rca echo: {exc.args[0]}")
+            return 2
+        try:
+            while not args.count or seen < args.count:
+                try:
+                    msg = inbox.get(timeout=args.timeout or None)
+                except queue.Empty:
+                    print(f"rca echo: nothing on {bus.keys[args.key]} for {args.timeout:g} s")
+                    return 1
+                print(json.dumps(summarise(msg.model_dump(mode="python")), default=str),
+                      flush=True)
+                seen += 1
+        except KeyboardInterrupt:
+            pass
+    return 0

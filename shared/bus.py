@@ -1,0 +1,422 @@
+"""The Zenoh bus: sessions from config, typed publishers, subscribers and queryables.
+
+Threading model: Zenoh callbacks only append the sample to an inbox and return;
+they never decode, block or call Zenoh.  Each :class:`Bus` has one dispatcher
+thread that takes samples in arrival order, decodes them and calls the
+handlers, so a node's handlers never run concurrently and its core needs no
+locks.  An inbox keeps every sample (``keep=None``) or the newest ``keep``
+(older ones are dropped and counted).  A bad payload is counted, logged at a
+limited rate, and delivery goes on.
+
+Each bus declares a liveliness token ``health/<service>`` and publishes
+:class:`~shared.messages.Stats` on ``stats/<service>`` once a second.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from shared import messages as m
+from shared.codec import DecodeError, decode, encode
+from shared.config import VehicleConfig
+from shared.keys import Keys, topic
+
+M = TypeVar("M", bound=m.Message)
+log = logging.getLogger("rca.bus")
+
+STATS_PERIOD_S = 1.0
+_LATENCY_SAMPLES = 4096
+
+
+class RequestError(RuntimeError):
+    """A query got an error reply, or none."""
+
+
+class RateLimitedLog:
+    """Logs the first message of each kind, then at most one per ``period_s`` with a count."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 5.0):
+        self._logger, self._period = logger, period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warning(self, kind: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(kind, -1e9) < self._period:
+            self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
+            return
+        more = self._suppressed.pop(kind, 0)
+        self._last[kind] = now
+        self._logger.warning("%s%s", text, f" ({more} more since last report)" if more else "")
+
+
+def zenoh_config(cfg: VehicleConfig, mode: str | None = None) -> zenoh.Config:
+    z = cfg.zenoh
+    mode = mode or z.mode
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("connect/endpoints", json.dumps([] if mode == "router" else z.connect))
+    conf.insert_json5("listen/endpoints", json.dumps(z.listen))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+    return conf
+
+
+class _KeyCounters:
+    __slots__ = ("msgs_in", "msgs_out", "bytes_in", "bytes_out", "drops", "decode_errors",
+                 "first_stamp", "last_stamp", "stamped")
+
+    def __init__(self):
+        self.msgs_in = self.msgs_out = self.bytes_in = self.bytes_out = 0
+        self.drops = self.decode_errors = self.stamped = 0
+        self.first_stamp = self.last_stamp = 0
+
+    def stamp(self, stamp: int) -> None:
+        if self.stamped == 0:
+            self.first_stamp = stamp
+        self.last_stamp = stamp
+        self.stamped += 1
+
+    def freeze(self) -> m.KeyStats:
+        span = (self.last_stamp - self.first_stamp) * 1e-9
+        rate = (self.stamped - 1) / span if self.stamped > 1 and span > 0 else 0.0
+        return m.KeyStats(msgs_in=self.msgs_in, msgs_out=self.msgs_out, bytes_in=self.bytes_in,
+                          bytes_out=self.bytes_out, drops=self.drops,
+                          decode_errors=self.decode_errors, rate_hz=rate)
+
+
+class _Inbox:
+    """One subscription's or queryable's pending samples inside the dispatcher queue."""
+
+    __slots__ = ("name", "keep", "pending", "process")
+
+    def __init__(self, name: str, keep: int | None, process: Callable[[Any], None]):
+        if keep is not None and keep < 1:
+            raise ValueError("keep must be None (keep all) or at least 1")
+        self.name, self.keep, self.process = name, keep, process
+        self.pending: deque[list] = deque()
+
+
+class _Dispatcher:
+    """The bus's worker thread: samples in arrival order, newest-N per inbox where asked."""
+
+    def __init__(self, bus: Bus):
+        self._bus = bus
+        self._cond = threading.Condition()
+        self._queue: deque[list] = deque()
+        self._inboxes: list[_Inbox] = []
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name=f"rca-{bus.service}-dispatch",
+                                        daemon=True)
+        self._thread.start()
+
+    def add(self, inbox: _Inbox) -> _Inbox:
+        with self._cond:
+            self._inboxes.append(inbox)
+        return inbox
+
+    def put(self, inbox: _Inbox, item: Any) -> None:
+        """Called from Zenoh callbacks: constant time, never blocks on work."""
+        entry = [inbox, item]
+        with self._cond:
+            if inbox.keep is not None and len(inbox.pending) >= inbox.keep:
+                inbox.pending.popleft()[1] = None  # dropped: its slot in the queue is skipped
+                self._bus._count(inbox.name, drops=1)
+            inbox.pending.append(entry)
+            self._queue.append(entry)
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._stopping:
+                    self._cond.wait()
+                if self._stopping:
+                    return
+                batch, self._queue = self._queue, deque()
+                for inbox in self._inboxes:
+                    inbox.pending.clear()
+            for inbox, item in batch:
+                if item is not None:
+                    inbox.process(item)
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+
+
+class Publisher(Generic[M]):
+    """Typed publisher for one key; ``put`` sets ``header.seq`` and sends msgpack."""
+
+    def __init__(self, bus: Bus, name: str, model: type[M], zpub):
+        self._bus, self.name, self.model, self._zpub = bus, name, model, zpub
+        self.key = bus.keys[name]
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def put(self, msg: M) -> None:
+        if not isinstance(msg, self.model):
+            raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(msg).__name__}")
+        with self._lock:
+            msg.header.seq = self._seq
+            self._seq += 1
+            payload = encode(msg)
+            self._zpub.put(payload)
+        self._bus._count(self.name, msgs_out=1, bytes_out=len(payload), stamp=msg.header.stamp)
+
+    def put_raw(self, payload: bytes, stamp: int = 0) -> None:
+        """Send bytes as they are (replay of recorded messages)."""
+        self._zpub.put(payload)
+        self._bus._count(self.name, msgs_out=1, bytes_out=len(payload), stamp=stamp or None)
+
+    def undeclare(self) -> None:
+        if self._zpub is not None:
+            self._zpub.undeclare()
+            self._zpub = None
+
+
+class Bus:
+    """A Zenoh session for one service of one vehicle; use as a context manager."""
+
+    def __init__(self, cfg: VehicleConfig, service: str, *, mode: str | None = None,
+                 stats: bool = True):
+        self.cfg, self.service = cfg, service
+        self.keys = Keys(cfg.vehicle_id)
+        self._counters: dict[str, _KeyCounters] = {}
+        self._count_lock = threading.Lock()
+        self._latencies: deque[float] = deque(maxlen=_LATENCY_SAMPLES)
+        self._handler_errors = 0
+        self._newest_stamp = 0
+        self._errors = RateLimitedLog(log)
+        self._declared: list[Any] = []
+        self._publishers: list[Publisher] = []
+        self._closed = False
+        self.session = zenoh.open(zenoh_config(cfg, mode))
+        self._dispatcher = _Dispatcher(self)
+        self._token = self.session.liveliness().declare_token(self.keys.health(service))
+        self._stop_stats = threading.Event()
+        self._stats_thread = None
+        if stats:
+            self._stats_pub = self.publisher(f"stats/{service}")
+            self._stats_thread = threading.Thread(target=self._stats_loop, daemon=True,
+                                                  name=f"rca-{service}-stats")
+            self._stats_thread.start()
+
+    # --- publishing -----------------------------------------------------------------------
+
+    def publisher(self, name: str, *, block: bool = False) -> Publisher:
+        """Typed publisher for a key of the table.  ``block`` waits under congestion
+        instead of dropping (for data that must not be lost, like a replay)."""
+        t = topic(name)
+        if t.kind != "pub":
+            raise ValueError(f"{name} is a {t.kind} key, not a published one")
+        zpub = self.session.declare_publisher(
+            self.keys[name],
+            encoding=zenoh.Encoding("application/msgpack").with_schema(t.model.__name__),
+            congestion_control=zenoh.CongestionControl.BLOCK if block else
+            zenoh.CongestionControl.DROP)
+        pub = Publisher(self, name, t.model, zpub)
+        self._publishers.append(pub)
+        return pub
+
+    # --- subscribing ----------------------------------------------------------------------
+
+    def subscribe(self, name: str, handler: Callable[[Any], None], *,
+                  keep: int | None = None) -> None:
+        """Call ``handler(msg)`` on the dispatcher thread for each valid message on ``name``.
+
+        ``keep=None`` keeps every message; ``keep=N`` keeps only the newest N
+        waiting (a busy consumer then sees the freshest data; drops are counted).
+        """
+        model = topic(name).model
+        key = self.keys[name]
+
+        def process(sample) -> None:
+            payload = sample.payload.to_bytes()
+            try:
+                msg = decode(model, payload, key)
+            except DecodeError as exc:
+                self._count(name, decode_errors=1, msgs_in=1, bytes_in=len(payload))
+                self._errors.warning(f"decode {name}", f"dropped bad message: {exc}")
+                return
+            self._count(name, msgs_in=1, bytes_in=len(payload), stamp=msg.header.stamp)
+            self._call(name, handler, msg)
+
+        self._declare_subscriber(key, _Inbox(name, keep, process))
+
+    def subscribe_raw(self, pattern: str, handler: Callable[[str, bytes], None], *,
+                      keep: int | None = None) -> None:
+        """Call ``handler(key, payload)`` with the exact bytes of every sample on a key
+        expression (e.g. ``bus.keys.all``), without decoding."""
+
+        def process(sample) -> None:
+            payload = sample.payload.to_bytes()
+            key = str(sample.key_expr)
+            self._count(pattern, msgs_in=1, bytes_in=len(payload))
+            self._call(pattern, handler, key, payload)
+
+        self._declare_subscriber(pattern, _Inbox(pattern, keep, process))
+
+    def _declare_subscriber(self, key: str, inbox: _Inbox) -> None:
+        self._dispatcher.add(inbox)
+        put = self._dispatcher.put
+        sub = self.session.declare_subscriber(key, lambda sample: put(inbox, sample))
+        self._declared.append(sub)
+
+    def _call(self, name: str, handler: Callable, *args) -> None:
+        t0 = time.perf_counter()
+        try:
+            handler(*args)
+        except Exception:
+            with self._count_lock:
+                self._handler_errors += 1
+            log.exception("handler for %s failed", name)
+        self._latencies.append(time.perf_counter() - t0)
+
+    # --- queries --------------------------------------------------------------------------
+
+    def queryable(self, name: str, handler: Callable[[Any], m.Message]) -> None:
+        """Answer queries on ``name``: ``handler(request) -> reply`` on the dispatcher thread.
+
+        A bad request, or a handler that raises, gets an error reply
+        (:class:`~shared.messages.ErrorReply`) and the queryable keeps serving.
+        """
+        t = topic(name)
+        if t.kind != "query":
+            raise ValueError(f"{name} is a {t.kind} key, not a queryable")
+        key = self.keys[name]
+
+        def process(query) -> None:
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                self._count(name, msgs_in=1, bytes_in=len(payload))
+                try:
+                    request = decode(t.request, payload, key)
+                    t0 = time.perf_counter()
+                    reply = handler(request)
+                    self._latencies.append(time.perf_counter() - t0)
+                    if not isinstance(reply, t.model):
+                        raise TypeError(f"handler returned {type(reply).__name__}, "
+                                        f"not {t.model.__name__}")
+                    out = encode(reply)
+                    query.reply(key, out)
+                except Exception as exc:  # every failure becomes an error reply
+                    if not isinstance(exc, (DecodeError, ValueError)):
+                        log.exception("query handler for %s failed", name)
+                    out = encode(m.ErrorReply(key=key, error=str(exc)))
+                    query.reply_err(out)
+                self._count(name, msgs_out=1, bytes_out=len(out))
+            finally:
+                query.drop()
+
+        inbox = self._dispatcher.add(_Inbox(name, None, process))
+        put = self._dispatcher.put
+        self._declared.append(
+            self.session.declare_queryable(key, lambda query: put(inbox, query)))
+
+    def request(self, name: str, request: m.Message, timeout: float = 3.0) -> m.Message:
+        """Send a query and return the decoded reply; raises :class:`RequestError`."""
+        t = topic(name)
+        if not isinstance(request, t.request):
+            raise TypeError(f"{name} takes {t.request.__name__}, not {type(request).__name__}")
+        key = self.keys[name]
+        for reply in self.session.get(key, payload=encode(request), timeout=timeout):
+            if reply.ok is not None:
+                return decode(t.model, reply.ok.payload.to_bytes(), key)
+            try:
+                err = decode(m.ErrorReply, reply.err.payload.to_bytes(), key)
+                raise RequestError(f"{key}: {err.error}")
+            except DecodeError:
+                raise RequestError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
+        raise RequestError(f"{key}: no reply within {timeout:g} s (is the service running?)")
+
+    # --- liveliness -----------------------------------------------------------------------
+
+    def alive(self, timeout: float = 1.0) -> list[str]:
+        """Names of the services whose liveliness token is up."""
+        prefix = f"{self.keys.prefix}/health/"
+        names = set()
+        for reply in self.session.liveliness().get(prefix + "*", timeout=timeout):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr)[len(prefix):])
+        return sorted(names)
+
+    # --- stats ----------------------------------------------------------------------------
+
+    def _count(self, name: str, msgs_in=0, msgs_out=0, bytes_in=0, bytes_out=0, drops=0,
+               decode_errors=0, stamp: int | None = None) -> None:
+        with self._count_lock:
+            c = self._counters.get(name)
+            if c is None:
+                c = self._counters[name] = _KeyCounters()
+            c.msgs_in += msgs_in
+            c.msgs_out += msgs_out
+            c.bytes_in += bytes_in
+            c.bytes_out += bytes_out
+            c.drops += drops
+            c.decode_errors += decode_errors
+            if stamp is not None:
+                c.stamp(stamp)
+                if stamp > self._newest_stamp:
+                    self._newest_stamp = stamp
+
+    def snapshot(self, interval_s: float) -> m.Stats:
+        """The counters since the last snapshot, as a Stats message (and reset them)."""
+        with self._count_lock:
+            counters, self._counters = self._counters, {}
+            errors, self._handler_errors = self._handler_errors, 0
+            stamp = self._newest_stamp
+        lat = sorted(self._latencies)
+        self._latencies.clear()
+
+        def pct(q: float) -> float | None:
+            return lat[min(len(lat) - 1, int(q * len(lat)))] * 1e3 if lat else None
+
+        return m.Stats(header=m.Header(stamp=stamp), service=self.service, interval_s=interval_s,
+                       keys={k: c.freeze() for k, c in counters.items()}, handler_errors=errors,
+                       latency_p50_ms=pct(0.5), latency_p99_ms=pct(0.99))
+
+    def _stats_loop(self) -> None:
+        last = time.monotonic()
+        while not self._stop_stats.wait(STATS_PERIOD_S):
+            now = time.monotonic()
+            stats = self.snapshot(now - last)
+            last = now
+            try:
+                self._stats_pub.put(stats)
+            except Exception as exc:  # a closing session must not kill the thread loudly
+                log.debug("stats publish failed: %s", exc)
+
+    # --- lifetime -------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop_stats.set()
+        if self._stats_thread is not None:
+            self._stats_thread.join(timeout=2.0)
+        for entity in self._declared:
+            entity.undeclare()
+        self._dispatcher.stop()
+        for pub in self._publishers:
+            pub.undeclare()
+        self._token.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,117 @@
+"""The key table: every Zenoh key of the stack, its message model, rate, producer and consumers.
+
+Keys are ``rca/<vehicle>/<name>``.  ``docs/architecture.md`` shows this table;
+a test keeps the two equal.  ``{service}`` in a name is filled per service.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+from shared import messages as m
+
+VEHICLE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    model: type[m.Message] | None  # the payload (the reply, for a queryable)
+    kind: Literal["pub", "query", "liveliness"]
+    rate_hz: float | None
+    producer: str
+    consumers: tuple[str, ...]
+    request: type[m.Message] | None = None  # queryables only
+    doc: str = ""
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("sensors/imu", m.Imu, "pub", 200, "sim | imu driver", ("estimator", "recorder"),
+          doc="raw gyro and accelerometer"),
+    Topic("sensors/camera/image", m.Image, "pub", 5, "sim | camera driver", ("terrain", "recorder"),
+          doc="1280x1024, raw or JPEG"),
+    Topic("sensors/camera/info", m.CameraInfo, "pub", 1, "sim | camera driver",
+          ("terrain", "recorder"), doc="K, distortion, camera-in-base extrinsics"),
+    Topic("sensors/points", m.PointCloud, "pub", 10, "sim | lidar driver",
+          ("terrain", "planner", "recorder"), doc="3-D points for geometry"),
+    Topic("odom", m.Odometry, "pub", 50, "sim | odometry (LOAM)", ("estimator", "recorder"),
+          doc="pose of base_link in odom"),
+    Topic("clock", m.Clock, "pub", 10, "sim", ("recorder",), doc="simulation time"),
+    Topic("sim/ground_truth", m.GroundTruth, "pub", 50, "sim", ("recorder",),
+          doc="debug: true pose and terrain under the vehicle"),
+    Topic("state", m.VehicleState, "pub", 200, "estimator", ("planner", "recorder"),
+          doc="s_t = [p, q, q_dot, p_ddot]"),
+    Topic("state/spectrum", m.Spectrum, "pub", 200 / 128, "estimator", ("recorder",),
+          doc="amplitude spectra, 256-sample windows, stride 128"),
+    Topic("comfort", m.Comfort, "pub", 200 / 128, "estimator", ("recorder",),
+          doc="PMI per axis, window and session"),
+    Topic("terrain/costmap", m.Costmap, "pub", 5, "terrain", ("planner", "recorder"),
+          doc="bird's-eye cost grid in base_link"),
+    Topic("terrain/image_cost", m.ImageCost, "pub", 5, "terrain", ("recorder",),
+          doc="per-patch costs in image space"),
+    Topic("terrain/backend", m.BackendReply, "query", None, "terrain", ("rca backend",),
+          request=m.BackendRequest, doc="get / set the backend, live"),
+    Topic("terrain/infer", m.Costmap, "query", None, "terrain", ("tools",),
+          request=m.InferRequest, doc="image in, costmap out"),
+    Topic("goal", m.Goal, "pub", None, "user (rca goal)", ("planner", "recorder"),
+          doc="goal point or heading"),
+    Topic("estop", m.EStop, "pub", None, "user", ("planner", "recorder"),
+          doc="emergency stop"),
+    Topic("cmd_vel", m.TwistStamped, "pub", 20, "planner", ("sim | base driver", "recorder"),
+          doc="velocity command"),
+    Topic("planner/path", m.Path, "pub", 20, "planner", ("recorder",), doc="chosen path"),
+    Topic("planner/status", m.PlannerStatus, "pub", 20, "planner", ("recorder",),
+          doc="driving, stopped (with the reason), goal reached"),
+    Topic("recorder/control", m.RecorderReply, "query", None, "recorder", ("rca record",),
+          request=m.RecorderRequest, doc="start, stop, status"),
+    Topic("health/{service}", None, "liveliness", None, "every service", ("rca status",),
+          doc="liveliness token"),
+    Topic("stats/{service}", m.Stats, "pub", 1, "every service", ("rca status", "recorder"),
+          doc="counters, drops, decode errors, latency"),
+)
+
+BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+
+def topic(name: str) -> Topic:
+    """The table entry for a key name (``stats/terrain`` finds ``stats/{service}``)."""
+    if name in BY_NAME:
+        return BY_NAME[name]
+    head, _, tail = name.rpartition("/")
+    templ = BY_NAME.get(f"{head}/{{service}}")
+    if templ is not None and tail:
+        return templ
+    raise KeyError(f"no key {name!r} in the key table")
+
+
+class Keys:
+    """Full key expressions for one vehicle: ``Keys("wheelchair")["sensors/imu"]``."""
+
+    def __init__(self, vehicle: str):
+        if not VEHICLE_ID.match(vehicle):
+            raise ValueError(f"vehicle id {vehicle!r} may use only letters, digits, '_' and '-'")
+        self.vehicle = vehicle
+        self.prefix = f"rca/{vehicle}"
+
+    def __getitem__(self, name: str) -> str:
+        topic(name)  # refuse names that are not in the table
+        return f"{self.prefix}/{name}"
+
+    @property
+    def all(self) -> str:
+        """Wildcard over every key of this vehicle (what the recorder subscribes to)."""
+        return f"{self.prefix}/**"
+
+    def health(self, service: str) -> str:
+        return self[f"health/{service}"]
+
+    def stats(self, service: str) -> str:
+        return self[f"stats/{service}"]
+
+    def name_of(self, key: str) -> str:
+        """The table name of a full key of this vehicle."""
+        if not key.startswith(self.prefix + "/"):
+            raise KeyError(f"{key!r} is not a key of vehicle {self.vehicle!r}")
+        return key[len(self.prefix) + 1:]

@@ -1,0 +1,403 @@
+"""The wire contract: one pydantic model per key of the key table (``shared.keys``).
+
+Every payload is a msgpack map with ``header: {stamp, seq, frame_id}``:
+``stamp`` is sensor time in nanoseconds, ``seq`` counts up per publisher and
+``frame_id`` names the frame the data is expressed in.  Frames and units follow
+REP-103/REP-105: ``base_link`` (x forward, y left, z up) on the vehicle, ``odom``
+for the odometry frame, ``camera_optical`` (x right, y down, z forward) for the
+camera; SI units, radians, quaternions as ``x, y, z, w``.
+
+numpy arrays travel as ``{dtype, shape, data}`` (``shared.ndarray``).  Unknown
+fields are ignored on decode, so a newer publisher can add fields without
+breaking older subscribers.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from shared.ndarray import NDArray
+
+Stamp = int  # nanoseconds
+
+
+class Message(BaseModel):
+    """Base of every wire model.  NaN and infinity are refused in scalar fields."""
+
+    model_config = ConfigDict(extra="ignore", arbitrary_types_allowed=True, allow_inf_nan=False)
+
+
+class Header(Message):
+    stamp: int = Field(ge=0, description="sensor time, ns")
+    seq: int = Field(default=0, ge=0, description="per-publisher counter, set by the publisher")
+    frame_id: str = ""
+
+
+class Stamped(Message):
+    header: Header
+
+
+# --- geometry (geometry_msgs) -------------------------------------------------------------
+
+class Vector3(Message):
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.z])
+
+    @classmethod
+    def from_array(cls, v) -> Vector3:
+        return cls(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+class Quaternion(Message):
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    w: float = 1.0
+
+    @model_validator(mode="after")
+    def _unit(self):
+        norm = math.sqrt(self.x ** 2 + self.y ** 2 + self.z ** 2 + self.w ** 2)
+        if not abs(norm - 1.0) < 1e-3:
+            raise ValueError(f"quaternion must have unit norm, has {norm:.6g}")
+        return self
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.z, self.w])
+
+    @classmethod
+    def from_array(cls, q) -> Quaternion:
+        return cls(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+
+class Pose(Message):
+    position: Vector3 = Field(default_factory=Vector3)
+    orientation: Quaternion = Field(default_factory=Quaternion)
+
+
+class Transform(Message):
+    """Pose of a child frame in a parent frame (geometry_msgs/Transform)."""
+
+    translation: Vector3 = Field(default_factory=Vector3)
+    rotation: Quaternion = Field(default_factory=Quaternion)
+
+
+class Twist(Message):
+    linear: Vector3 = Field(default_factory=Vector3)
+    angular: Vector3 = Field(default_factory=Vector3)
+
+
+# --- sensors ------------------------------------------------------------------------------
+
+class Imu(Stamped):
+    """``sensors/imu``: raw IMU sample in ``header.frame_id`` (usually ``base_link``)."""
+
+    angular_velocity: Vector3 = Field(description="gyro, rad/s")
+    linear_acceleration: Vector3 = Field(description="specific force incl. gravity, m/s^2")
+
+
+IMAGE_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1}
+
+
+class Image(Stamped):
+    """``sensors/camera/image``: raw (``rgb8``, ``bgr8``, ``mono8``, C-order rows) or ``jpeg``."""
+
+    height: int = Field(gt=0)
+    width: int = Field(gt=0)
+    encoding: Literal["rgb8", "bgr8", "mono8", "jpeg"]
+    data: bytes
+
+    @model_validator(mode="after")
+    def _size(self):
+        if self.encoding in IMAGE_CHANNELS:
+            expected = self.height * self.width * IMAGE_CHANNELS[self.encoding]
+            if len(self.data) != expected:
+                raise ValueError(f"{self.encoding} image {self.width}x{self.height} needs "
+                                 f"{expected} bytes, data has {len(self.data)}")
+        elif not self.data.startswith(b"\xff\xd8"):
+            raise ValueError("jpeg data does not start with a JPEG marker")
+        return self
+
+    @classmethod
+    def from_array(cls, header: Header, pixels: np.ndarray, encoding: str = "rgb8",
+                   jpeg_quality: int | None = None) -> Image:
+        """Build from an HxWx3 (rgb8/bgr8 order as ``encoding``) or HxW (mono8) uint8 array."""
+        pixels = np.ascontiguousarray(pixels, dtype=np.uint8)
+        h, w = pixels.shape[:2]
+        if jpeg_quality is None:
+            return cls(header=header, height=h, width=w, encoding=encoding, data=pixels.tobytes())
+        import cv2
+        bgr = pixels[..., ::-1] if encoding == "rgb8" else pixels
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        if not ok:
+            raise ValueError("JPEG encoding failed")
+        return cls(header=header, height=h, width=w, encoding="jpeg", data=buf.tobytes())
+
+    def to_rgb(self) -> np.ndarray:
+        """Pixels as an HxWx3 uint8 RGB array (decodes JPEG)."""
+        if self.encoding == "jpeg":
+            import cv2
+            bgr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+            if bgr is None or bgr.shape[:2] != (self.height, self.width):
+                raise ValueError("JPEG data does not decode to the stated image size")
+            return bgr[..., ::-1]
+        pixels = np.frombuffer(self.data, np.uint8).reshape(
+            self.height, self.width, IMAGE_CHANNELS[self.encoding])
+        if self.encoding == "mono8":
+            return np.repeat(pixels, 3, axis=2)
+        return pixels[..., ::-1] if self.encoding == "bgr8" else pixels
+
+
+class CameraInfo(Stamped):
+    """``sensors/camera/info``: intrinsics and the camera-in-base extrinsics.
+
+    ``camera_in_base`` is the pose of the optical frame (x right, y down, z forward)
+    in ``base_link``.  ``d`` is the plumb_bob (OpenCV) distortion vector.
+    """
+
+    height: int = Field(gt=0)
+    width: int = Field(gt=0)
+    distortion_model: Literal["plumb_bob"] = "plumb_bob"
+    d: NDArray["float64", (None,)]
+    k: NDArray["float64", (3, 3)]
+    camera_in_base: Transform
+
+
+class PointCloud(Stamped):
+    """``sensors/points``: 3-D points (lidar-like) in ``header.frame_id``, metres."""
+
+    points: NDArray["float32", (None, 3)]
+
+
+class Odometry(Stamped):
+    """``odom``: pose of ``child_frame_id`` in ``header.frame_id``; twist in the child frame."""
+
+    child_frame_id: str = "base_link"
+    pose: Pose
+    twist: Twist = Field(default_factory=Twist)
+
+
+class Clock(Stamped):
+    """``clock``: simulation time, published by the simulator (``header.stamp``)."""
+
+    real_time_factor: float = Field(default=1.0, ge=0.0)
+
+
+class GroundTruth(Stamped):
+    """``sim/ground_truth``: debug key, the simulator's truth (no real vehicle has it)."""
+
+    pose: Pose
+    terrain_class: str
+    region: str
+
+
+# --- estimator ----------------------------------------------------------------------------
+
+class VehicleState(Stamped):
+    """``state``: s_t = [p, q, q_dot, p_ddot] at IMU rate, pose in ``odom``, rates in base."""
+
+    position: Vector3
+    orientation: Quaternion
+    angular_velocity: Vector3 = Field(description="base frame, rad/s, gyro bias removed")
+    linear_acceleration: Vector3 = Field(description="base frame, m/s^2, gravity removed")
+    orientation_source: Literal["odometry", "imu_filter"] = "odometry"
+
+
+class Spectrum(Stamped):
+    """``state/spectrum``: FFT amplitude spectra of one IMU window, the axes concatenated.
+
+    ``header.stamp`` is the window's end stamp.  Position and heading are the
+    vehicle's mean over the window, in ``odom``.
+    """
+
+    start_stamp: int = Field(ge=0)
+    end_stamp: int = Field(ge=0)
+    sample_rate_hz: float = Field(gt=0)
+    window: int = Field(gt=0, description="samples per window")
+    axes: list[str]
+    amplitudes: NDArray["float32", (None,)]
+    mean_position: Vector3
+    mean_heading: float
+    path_length: float = Field(ge=0)
+
+
+class PmiAxes(Message):
+    """Perceived Motion Intensity per axis."""
+
+    z: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+
+class Comfort(Stamped):
+    """``comfort``: live PMI over a sliding window and accumulated over the session."""
+
+    window_s: float = Field(gt=0)
+    window: PmiAxes
+    session: PmiAxes
+
+
+# --- terrain ------------------------------------------------------------------------------
+
+class Costmap(Stamped):
+    """``terrain/costmap``: bird's-eye grid of comfort cost in ``header.frame_id``.
+
+    ``header.stamp`` is the source image's stamp.  Cell (row, col) covers
+    x in [origin_x + col*resolution, ...+resolution) and likewise y for rows.
+    Costs are in [0, 1]; NaN marks a cell the camera does not see (unknown).
+    """
+
+    resolution: float = Field(gt=0, description="m per cell")
+    origin_x: float
+    origin_y: float
+    cost: NDArray["float32", (None, None)]
+    backend: str
+    model_id: str = ""
+
+
+class ImageCost(Stamped):
+    """``terrain/image_cost``: per-patch costs in image space, a rows x cols grid of boxes."""
+
+    image_width: int = Field(gt=0)
+    image_height: int = Field(gt=0)
+    boxes: NDArray["int32", (None, 4)] = Field(description="x0, y0, x1, y1 per patch, px")
+    cost: NDArray["float32", (None,)]
+    rows: int = Field(ge=0)
+    cols: int = Field(ge=0)
+    backend: str
+    model_id: str = ""
+
+
+class BackendRequest(Stamped):
+    """``terrain/backend`` query: ``get`` the current backend or ``set`` a new one."""
+
+    op: Literal["get", "set"] = "get"
+    backend: str | None = None
+    model: str | None = Field(default=None, description="model file path, for set")
+
+
+class BackendReply(Stamped):
+    current: str
+    available: list[str]
+    model_ids: dict[str, str] = Field(default_factory=dict)
+
+
+class InferRequest(Stamped):
+    """``terrain/infer`` query: one image in, its costmap out (reply: ``Costmap``)."""
+
+    image: Image
+    camera_info: CameraInfo | None = None
+    backend: str | None = None
+
+
+# --- planner ------------------------------------------------------------------------------
+
+class Point2D(Message):
+    x: float
+    y: float
+
+
+class Goal(Stamped):
+    """``goal``: the user's command, a point or a heading; neither cancels the goal.
+
+    A point is in ``header.frame_id`` (``odom``); a heading is in radians, in
+    ``odom`` too, or relative to the vehicle when ``frame_id`` is ``base_link``
+    (a joystick direction).
+    """
+
+    point: Point2D | None = None
+    heading: float | None = None
+    tolerance: float = Field(default=0.3, gt=0, description="m, for a point goal")
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.point is not None and self.heading is not None:
+            raise ValueError("a goal is a point or a heading, not both")
+        return self
+
+
+class TwistStamped(Stamped):
+    """``cmd_vel``: velocity command in ``base_link`` (diff drive: linear.x, angular.z)."""
+
+    twist: Twist
+
+
+class Path(Stamped):
+    """``planner/path``: the chosen path as x, y, yaw rows in ``header.frame_id``."""
+
+    poses: NDArray["float64", (None, 3)]
+    cost: float = 0.0
+
+
+class PlannerStatus(Stamped):
+    """``planner/status``: what the planner is doing and why."""
+
+    state: Literal["idle", "driving", "stopped", "goal_reached"]
+    reason: str = ""
+    distance_to_goal: float | None = None
+    free_paths: int = Field(default=0, ge=0)
+
+
+class EStop(Stamped):
+    """``estop``: an engaged emergency stop halts the planner until released."""
+
+    engaged: bool
+    reason: str = ""
+
+
+# --- recorder -----------------------------------------------------------------------------
+
+class RecorderRequest(Stamped):
+    """``recorder/control`` query."""
+
+    op: Literal["start", "stop", "status"] = "status"
+
+
+class RecorderReply(Stamped):
+    recording: bool
+    path: str | None = None
+    messages: int = Field(default=0, ge=0)
+    bytes: int = Field(default=0, ge=0)
+    drops: dict[str, int] = Field(default_factory=dict)
+
+
+# --- every service ------------------------------------------------------------------------
+
+class KeyStats(Message):
+    msgs_in: int = 0
+    msgs_out: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    drops: int = 0
+    decode_errors: int = 0
+    rate_hz: float = Field(default=0.0, description="from message stamps over the interval")
+
+
+class Stats(Stamped):
+    """``stats/<service>``: 1 Hz counters for the last interval.
+
+    ``header.stamp`` is the newest sensor stamp the service has seen.
+    Latencies are processing times of the service's handlers, wall clock.
+    """
+
+    service: str
+    interval_s: float
+    keys: dict[str, KeyStats]
+    handler_errors: int = 0
+    latency_p50_ms: float | None = None
+    latency_p99_ms: float | None = None
+
+
+class ErrorReply(Message):
+    """The payload of every queryable's error reply."""
+
+    key: str
+    error: str

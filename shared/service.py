@@ -1,0 +1,96 @@
+"""The service runner behind every ``rca <service>``: config, bus, signals, clean exit.
+
+A node is any object built from ``(bus, cfg)`` that declares its publishers and
+subscriptions in its constructor and has ``close()``.  SIGINT and SIGTERM stop
+the service: the node is closed, the bus undeclares everything and closes its
+session, and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from typing import Protocol
+
+from shared.bus import Bus
+from shared.config import ConfigError, VehicleConfig, load_config
+
+log = logging.getLogger("rca")
+
+
+class Node(Protocol):
+    def close(self) -> None: ...
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags every command that talks to the bus takes."""
+    g = parser.add_argument_group("bus")
+    g.add_argument("--config", help="vehicle config TOML (default: $RCA_CONFIG, else built-in)")
+    g.add_argument("--vehicle", help="vehicle id (overrides the config)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, repeatable")
+    g.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def config_from_args(args: argparse.Namespace) -> VehicleConfig:
+    """The config file and environment, then the command-line flags on top."""
+    cfg = load_config(args.config)
+    if args.vehicle:
+        cfg = cfg.model_copy(update={"vehicle_id": args.vehicle})
+        VehicleConfig.model_validate(cfg.model_dump())  # re-check the id
+    if args.connect is not None:
+        cfg.zenoh.connect = args.connect
+    if args.listen is not None:
+        cfg.zenoh.listen = args.listen
+    return cfg
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | None],
+                args: argparse.Namespace, *, mode: str | None = None,
+                default_listen: list[str] | None = None) -> int:
+    """Open the bus, build the node, serve until SIGINT/SIGTERM, close everything."""
+    setup_logging(args.log_level)
+    try:
+        cfg = config_from_args(args)
+        if default_listen and not cfg.zenoh.listen:
+            cfg.zenoh.listen = list(default_listen)
+    except (ConfigError, ValueError) as exc:
+        log.error("refusing to start %s: %s", service, exc)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        log.info("%s: %s, shutting down", service, signal.Signals(signum).name)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with Bus(cfg, service, mode=mode) as bus:
+            node = make_node(bus, cfg)
+            log.info("%s up: vehicle %s, %s %s", service, cfg.vehicle_id, mode or cfg.zenoh.mode,
+                     cfg.zenoh.listen or cfg.zenoh.connect)
+            try:
+                while not stop.wait(0.1):
+                    pass
+            finally:
+                if node is not None:
+                    node.close()
+    except ConfigError as exc:
+        log.error("refusing to start %s: %s", service, exc)
+        return 2
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    log.info("%s stopped", service)
+    return 0
