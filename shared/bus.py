@@ -85,8 +85,10 @@ class _KeyCounters:
         self.stamped += 1
 
     def freeze(self) -> m.KeyStats:
+        """Totals so far, and the rate over the stamps since the last freeze."""
         span = (self.last_stamp - self.first_stamp) * 1e-9
         rate = (self.stamped - 1) / span if self.stamped > 1 and span > 0 else 0.0
+        self.stamped = 0
         return m.KeyStats(msgs_in=self.msgs_in, msgs_out=self.msgs_out, bytes_in=self.bytes_in,
                           bytes_out=self.bytes_out, drops=self.drops,
                           decode_errors=self.decode_errors, rate_hz=rate)
@@ -281,7 +283,11 @@ class Bus:
             with self._count_lock:
                 self._handler_errors += 1
             log.exception("handler for %s failed", name)
-        self._latencies.append(time.perf_counter() - t0)
+        self._record_latency(time.perf_counter() - t0)
+
+    def _record_latency(self, seconds: float) -> None:
+        with self._count_lock:
+            self._latencies.append(seconds)
 
     # --- queries --------------------------------------------------------------------------
 
@@ -304,7 +310,7 @@ class Bus:
                     request = decode(t.request, payload, key)
                     t0 = time.perf_counter()
                     reply = handler(request)
-                    self._latencies.append(time.perf_counter() - t0)
+                    self._record_latency(time.perf_counter() - t0)
                     if not isinstance(reply, t.model):
                         raise TypeError(f"handler returned {type(reply).__name__}, "
                                         f"not {t.model.__name__}")
@@ -371,19 +377,18 @@ class Bus:
                     self._newest_stamp = stamp
 
     def snapshot(self, interval_s: float) -> m.Stats:
-        """The counters since the last snapshot, as a Stats message (and reset them)."""
+        """Totals since the bus opened; rates and latencies since the last snapshot."""
         with self._count_lock:
-            counters, self._counters = self._counters, {}
-            errors, self._handler_errors = self._handler_errors, 0
-            stamp = self._newest_stamp
-        lat = sorted(self._latencies)
-        self._latencies.clear()
+            keys = {k: c.freeze() for k, c in self._counters.items()}
+            errors, stamp = self._handler_errors, self._newest_stamp
+            lat = sorted(self._latencies)
+            self._latencies.clear()
 
         def pct(q: float) -> float | None:
             return lat[min(len(lat) - 1, int(q * len(lat)))] * 1e3 if lat else None
 
         return m.Stats(header=m.Header(stamp=stamp), service=self.service, interval_s=interval_s,
-                       keys={k: c.freeze() for k, c in counters.items()}, handler_errors=errors,
+                       keys=keys, handler_errors=errors,
                        latency_p50_ms=pct(0.5), latency_p99_ms=pct(0.99))
 
     def _stats_loop(self) -> None:

@@ -382,10 +382,12 @@ class KeyStats(Message):
 
 
 class Stats(Stamped):
-    """``stats/<service>``: 1 Hz counters for the last interval.
+    """``stats/<service>``: published once a second.
 
+    Counts are totals since the service started (a lost stats message loses
+    nothing); ``rate_hz`` and the latencies cover the last interval.
     ``header.stamp`` is the newest sensor stamp the service has seen.
-    Latencies are processing times of the service's handlers, wall clock.
+    Latencies are processing times of the service's handlers (wall clock).
     """
 
     service: str

@@ -1,0 +1,210 @@
+"""The bus over real Zenoh sessions on loopback: typed pub/sub, bad payloads, queries, stats."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import pytest
+
+from shared import messages as m
+from shared.bus import Bus, RequestError
+from shared.codec import encode
+from tests.conftest import loopback_config, wait_until
+
+IMU = "sensors/imu"
+
+
+def imu(i: int) -> m.Imu:
+    return m.Imu(header=m.Header(stamp=1_000_000_000 + i * 5_000_000, frame_id="base_link"),
+                 angular_velocity=m.Vector3(x=i * 0.001),
+                 linear_acceleration=m.Vector3(z=9.81))
+
+
+def wait_matched(publisher_bus: Bus, name: str, timeout: float = 5.0) -> None:
+    """Wait until the publisher side sees a subscriber on the key."""
+    zpub = publisher_bus.session.declare_publisher(publisher_bus.keys[name])
+    try:
+        assert wait_until(lambda: zpub.matching_status.matching, timeout)
+    finally:
+        zpub.undeclare()
+
+
+def test_typed_pub_sub_and_seq(bus_pair):
+    server, client = bus_pair
+    got = []
+    server.subscribe(IMU, got.append)
+    wait_matched(client, IMU)
+    pub = client.publisher(IMU)
+    for i in range(50):
+        pub.put(imu(i))
+    assert wait_until(lambda: len(got) == 50)
+    assert [g.header.seq for g in got] == list(range(50))
+    assert got[7].angular_velocity.x == pytest.approx(0.007)
+    with pytest.raises(TypeError):
+        pub.put(m.Goal(header=m.Header(stamp=0)))
+
+
+def test_garbage_interleaved_with_valid_delivers_every_valid_one(bus_pair):
+    server, client = bus_pair
+    got = []
+    server.subscribe(IMU, got.append)
+    wait_matched(client, IMU)
+    import zenoh
+    raw = client.session.declare_publisher(client.keys[IMU],
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
+    garbage = [b"", b"\x00\x01", b"not msgpack at all", encode(m.Goal(header=m.Header(stamp=1))),
+               encode(imu(0))[:-3]]
+    for i in range(1000):
+        raw.put(encode(imu(i)))
+        raw.put(garbage[i % len(garbage)] or b"\xc1")
+    assert wait_until(lambda: len(got) == 1000, 10)
+    raw.undeclare()
+    assert [g.angular_velocity.x for g in got] == [imu(i).angular_velocity.x for i in range(1000)]
+    stats = server.snapshot(1.0)
+    assert stats.keys[IMU].decode_errors == 1000
+    assert stats.keys[IMU].msgs_in == 2000
+    assert stats.keys[IMU].rate_hz == pytest.approx(200.0)
+
+
+def test_keep_newest_drops_the_oldest_and_counts(bus_pair):
+    server, client = bus_pair
+    got, release = [], threading.Event()
+
+    def slow(msg):
+        release.wait(5)
+        got.append(msg.header.seq)
+
+    server.subscribe(IMU, slow, keep=2)
+    wait_matched(client, IMU)
+    pub = client.publisher(IMU, block=True)
+    pub.put(imu(0))
+    time.sleep(0.3)  # the first message is now inside the slow handler
+    for i in range(1, 11):
+        pub.put(imu(i))
+    time.sleep(0.5)
+    release.set()
+    assert wait_until(lambda: len(got) == 3)
+    time.sleep(0.2)
+    assert got == [0, 9, 10]
+    assert server.snapshot(1.0).keys[IMU].drops == 8
+
+
+def test_handler_errors_are_counted_and_delivery_goes_on(bus_pair):
+    server, client = bus_pair
+    got = []
+
+    def handler(msg):
+        if msg.header.seq % 2:
+            raise RuntimeError("boom")
+        got.append(msg.header.seq)
+
+    server.subscribe(IMU, handler)
+    wait_matched(client, IMU)
+    pub = client.publisher(IMU)
+    for i in range(10):
+        pub.put(imu(i))
+    assert wait_until(lambda: len(got) == 5)
+    assert server.snapshot(1.0).handler_errors == 5
+
+
+def backend_handler(request: m.BackendRequest) -> m.BackendReply:
+    if request.op == "set" and request.backend not in ("rca", "semantic"):
+        raise ValueError(f"unknown backend {request.backend!r}")
+    return m.BackendReply(header=request.header, current=request.backend or "rca",
+                          available=["rca", "semantic"])
+
+
+def test_queryable_replies_and_errors(bus_pair):
+    server, client = bus_pair
+    server.queryable("terrain/backend", backend_handler)
+    time.sleep(0.3)
+    req = m.BackendRequest(header=m.Header(stamp=1))
+    reply = client.request("terrain/backend", req)
+    assert reply.current == "rca" and reply.available == ["rca", "semantic"]
+    with pytest.raises(RequestError, match="unknown backend 'nope'"):
+        client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=1), op="set",
+                                                           backend="nope"))
+    # a malformed request gets an error reply naming the field, and serving goes on
+    got = list(client.session.get(client.keys["terrain/backend"], payload=b"\x81\xa2op\x07",
+                                  timeout=3))
+    assert got and got[0].err is not None and b"header" in got[0].err.payload.to_bytes()
+    assert client.request("terrain/backend", req).current == "rca"
+    with pytest.raises(TypeError):
+        client.request("terrain/backend", m.RecorderRequest(header=m.Header(stamp=1)))
+
+
+def test_request_without_server_says_so(bus_pair):
+    _, client = bus_pair
+    with pytest.raises(RequestError, match="no reply"):
+        client.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0)),
+                       timeout=0.5)
+
+
+def test_liveliness_and_stats_message(endpoint):
+    server = Bus(loopback_config(listen=endpoint), "measured")
+    client = Bus(loopback_config(connect=endpoint), "observer", stats=False)
+    try:
+        assert wait_until(lambda: {"measured", "observer"} <= set(client.alive(0.5)))
+        stats = []
+        client.subscribe("stats/measured", stats.append)
+        server.subscribe(IMU, lambda msg: None)
+        wait_matched(client, IMU)
+        pub = client.publisher(IMU)
+        for i in range(20):
+            pub.put(imu(i))
+        # counts are totals, so some stats message holds all 20 even if an interval split them
+        assert wait_until(lambda: any(IMU in s.keys and s.keys[IMU].msgs_in == 20
+                                      for s in stats), 5)
+        seen = [s for s in stats if IMU in s.keys]
+        s = seen[-1]
+        assert s.service == "measured"
+        assert s.header.stamp == imu(19).header.stamp   # sensor time, not the wall clock
+        assert any(x.keys[IMU].rate_hz == pytest.approx(200.0) for x in seen)
+        assert any(x.latency_p50_ms is not None and x.latency_p99_ms >= x.latency_p50_ms
+                   for x in seen)
+        server.close()
+        assert wait_until(lambda: "measured" not in client.alive(timeout=0.3), 5)
+    finally:
+        client.close()
+        server.close()
+
+
+def test_unknown_key_and_wrong_kind_are_refused(bus_pair):
+    server, _ = bus_pair
+    with pytest.raises(KeyError):
+        server.publisher("sensors/sonar")
+    with pytest.raises(ValueError):
+        server.publisher("terrain/backend")
+    with pytest.raises(ValueError):
+        server.queryable("sensors/imu", lambda r: r)
+
+
+PUBLISHER = textwrap.dedent("""
+    import sys, time
+    from shared import messages as m
+    from shared.bus import Bus
+    from tests.conftest import loopback_config
+    from tests.shared.test_bus import imu, wait_matched
+    with Bus(loopback_config(connect=sys.argv[1]), "child") as bus:
+        wait_matched(bus, "sensors/imu")
+        pub = bus.publisher("sensors/imu", block=True)
+        for i in range(int(sys.argv[2])):
+            pub.put(imu(i))
+        time.sleep(0.5)
+""")
+
+
+def test_two_processes_exchange_typed_messages(endpoint):
+    got = []
+    with Bus(loopback_config(listen=endpoint), "parent") as bus:
+        bus.subscribe(IMU, got.append)
+        child = subprocess.run([sys.executable, "-c", PUBLISHER, endpoint, "300"], timeout=60,
+                               capture_output=True, text=True)
+        assert child.returncode == 0, child.stderr
+        assert wait_until(lambda: len(got) == 300)
+    assert [g.header.seq for g in got] == list(range(300))
+    assert all(g == imu(i).model_copy(update={"header": g.header}) for i, g in enumerate(got))
