@@ -56,7 +56,9 @@ _IMAGE_BYTES = np.random.default_rng(0).integers(0, 255, 1280 * 1024 * 3, np.uin
 
 
 def bus_config(endpoints: dict):
+    """Direct peer link by default; ``client`` mode when going through a router."""
     cfg = load_config(env={})
+    cfg.zenoh.mode = endpoints.get("mode", "peer")
     cfg.zenoh.connect = endpoints.get("connect", [])
     cfg.zenoh.listen = endpoints.get("listen", [])
     return cfg
@@ -67,7 +69,7 @@ def bus_config(endpoints: dict):
 def receive(args) -> None:
     kind, mode, expected = args.kind, args.mode, args.count
     name = KINDS[kind][0]
-    cfg = bus_config({"connect": [args.connect]})
+    cfg = bus_config({"connect": [args.connect], "mode": args.zmode})
     stamps = np.zeros(expected, np.int64)
     recv = np.zeros(expected, np.int64)
     n = [0]
@@ -134,7 +136,8 @@ def send(bus: Bus, kind: str, mode: str, count: int, rate: float | None) -> None
 
 def run_case(bus: Bus, endpoint: str, kind: str, mode: str, count: int, rate: float | None):
     cmd = [sys.executable, "-m", "bench.bus", "--role", "receive", "--kind", kind, "--mode", mode,
-           "--count", str(count), "--connect", endpoint, "--timeout", "60"]
+           "--count", str(count), "--connect", endpoint, "--timeout", "60",
+           "--zmode", bus.cfg.zenoh.mode]
     if rate:
         cmd.append("--paced")
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
@@ -166,6 +169,7 @@ def main() -> int:
     parser.add_argument("--connect", help=argparse.SUPPRESS)
     parser.add_argument("--timeout", type=float, default=60, help=argparse.SUPPRESS)
     parser.add_argument("--paced", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--zmode", default="peer", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.role == "receive":
         receive(args)
@@ -178,7 +182,7 @@ def main() -> int:
         router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
                                    endpoint, "--log-level", "WARNING"])
         time.sleep(1.0)
-        cfg = bus_config({"connect": [endpoint]})
+        cfg = bus_config({"connect": [endpoint], "mode": "client"})
     else:
         cfg = bus_config({"listen": [endpoint]})
     print(f"bench/bus: two processes over {endpoint}"

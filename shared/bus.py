@@ -187,11 +187,38 @@ class Publisher(Generic[M]):
             self._zpub = None
 
 
+def open_session(conf: zenoh.Config, endpoints: list[str], wait_s: float | None,
+                 stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a session, retrying while the router is not up yet.
+
+    ``wait_s=None`` keeps trying until ``stop`` is set (a service started
+    before its router); otherwise give up after ``wait_s`` seconds.
+    """
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    warned = False
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            if (deadline is not None and time.monotonic() >= deadline) or (stop and stop.is_set()):
+                raise ConnectionError(f"cannot reach the Zenoh router at {', '.join(endpoints)}: "
+                                      f"{str(exc).split(' at ')[0].strip()} (is `rca router` or zenohd "
+                                      f"running?)") from None
+            if not warned:
+                log.warning("waiting for the Zenoh router at %s", ", ".join(endpoints))
+                warned = True
+            (stop or threading.Event()).wait(0.5)
+
+
 class Bus:
-    """A Zenoh session for one service of one vehicle; use as a context manager."""
+    """A Zenoh session for one service of one vehicle; use as a context manager.
+
+    ``wait_s`` bounds how long to wait for the router (None: until ``stop`` is set).
+    """
 
     def __init__(self, cfg: VehicleConfig, service: str, *, mode: str | None = None,
-                 stats: bool = True):
+                 stats: bool = True, wait_s: float | None = 10.0,
+                 stop: threading.Event | None = None):
         self.cfg, self.service = cfg, service
         self.keys = Keys(cfg.vehicle_id)
         self._counters: dict[str, _KeyCounters] = {}
@@ -203,7 +230,7 @@ class Bus:
         self._declared: list[Any] = []
         self._publishers: list[Publisher] = []
         self._closed = False
-        self.session = zenoh.open(zenoh_config(cfg, mode))
+        self.session = open_session(zenoh_config(cfg, mode), cfg.zenoh.connect, wait_s, stop)
         self._dispatcher = _Dispatcher(self)
         self._token = self.session.liveliness().declare_token(self.keys.health(service))
         self._stop_stats = threading.Event()

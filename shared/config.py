@@ -45,7 +45,14 @@ class Section(BaseModel):
 
 
 class ZenohSettings(Section):
-    mode: Literal["peer", "client"] = "peer"
+    """How a process joins the bus.
+
+    ``client`` (the default) talks only to the router: every process of the
+    stack connects to one ``rca router`` or zenohd, and keeps reconnecting if
+    the router restarts.  ``peer`` is for direct links (one side listens).
+    """
+
+    mode: Literal["peer", "client"] = "client"
     connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = Field(default_factory=list)
     multicast_scouting: bool = False

@@ -76,7 +76,7 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Bus(cfg, service, mode=mode) as bus:
+        with Bus(cfg, service, mode=mode, wait_s=None, stop=stop) as bus:
             node = make_node(bus, cfg)
             log.info("%s up: vehicle %s, %s %s", service, cfg.vehicle_id, mode or cfg.zenoh.mode,
                      cfg.zenoh.listen or cfg.zenoh.connect)
@@ -86,9 +86,11 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
             finally:
                 if node is not None:
                     node.close()
-    except ConfigError as exc:
-        log.error("refusing to start %s: %s", service, exc)
-        return 2
+    except ConnectionError as exc:
+        if stop.is_set():  # stopped while waiting for the router: a clean exit
+            return 0
+        log.error("%s: %s", service, exc)
+        return 1
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

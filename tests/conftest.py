@@ -18,9 +18,11 @@ def free_port() -> int:
 
 
 def loopback_config(*, listen: str | None = None, connect: str | None = None,
-                    vehicle: str = "wheelchair") -> VehicleConfig:
+                    vehicle: str = "wheelchair", mode: str = "peer") -> VehicleConfig:
+    """Peers link directly (one side listens); ``mode="client"`` goes through a router."""
     cfg = load_config(env={})
     cfg.vehicle_id = vehicle
+    cfg.zenoh.mode = mode
     cfg.zenoh.listen = [listen] if listen else []
     cfg.zenoh.connect = [connect] if connect else []
     assert cfg.zenoh.multicast_scouting is False

@@ -45,7 +45,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     inbox: queue.Queue = queue.Queue()
     seen = 0
-    with Bus(cfg, "echo", stats=False) as bus:
+    try:
+        bus = Bus(cfg, "echo", stats=False, wait_s=3.0)
+    except ConnectionError as exc:
+        print(f"rca echo: {exc}")
+        return 1
+    with bus:
         try:
             bus.subscribe(args.key, inbox.put)
         except KeyError as exc:

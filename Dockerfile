@@ -1,0 +1,20 @@
+# One image for every service of the stack: `docker run rca-nav <command>` runs `rca <command>`.
+FROM python:3.11-slim
+
+WORKDIR /app
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
+
+COPY pyproject.toml README.md ./
+COPY shared ./shared
+COPY services ./services
+RUN pip install .
+
+COPY config ./config
+RUN mkdir -p /app/models /app/sessions
+
+# the services find the router through the environment (see docker-compose.yml)
+ENV RCA_ZENOH_CONNECT=tcp/zenohd:7447 \
+    RCA_CONFIG=/app/config/wheelchair.toml
+
+ENTRYPOINT ["rca"]
+CMD ["--help"]

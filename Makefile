@@ -1,0 +1,28 @@
+# make demo   the main job        make test   the whole test suite        make bench   benchmarks
+# Each target creates .venv and installs what it needs on first use; later runs skip that.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $@
+
+demo: $(STAMP)
+	$(PY) -m bench.bus --quick --via-router
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	@set -e; for f in bench/[a-z]*.py; do \
+		echo "== $$f"; $(PY) -m bench.$$(basename $$f .py); done
+
+clean:
+	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -1,0 +1,30 @@
+"""A minimal service for the runner tests: answers each IMU sample with a status message."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shared import messages as m
+from shared.service import add_bus_arguments, run_service
+
+
+class CountingNode:
+    def __init__(self, bus, cfg):
+        self.count = 0
+        self.status = bus.publisher("planner/status")
+        bus.subscribe("sensors/imu", self.on_imu)
+
+    def on_imu(self, msg: m.Imu) -> None:
+        self.count += 1
+        self.status.put(m.PlannerStatus(header=m.Header(stamp=msg.header.stamp), state="idle",
+                                        reason=f"{self.count} imu samples"))
+
+    def close(self) -> None:
+        pass
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser()
+    add_bus_arguments(parser)
+    sys.exit(run_service("counting", CountingNode, parser.parse_args()))

@@ -1,0 +1,115 @@
+"""The `rca` command line, the compose file, and `rca echo` against a live router."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from services.cli import COMMANDS, command_parser
+from shared import messages as m
+from shared.bus import Bus
+from tests.conftest import loopback_config, wait_until
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = ROOT / "docker-compose.yml"
+
+
+def rca(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_help_lists_every_command():
+    out = rca("--help")
+    assert out.returncode == 0
+    for name in COMMANDS:
+        assert name in out.stdout
+    assert rca("no-such-command").returncode == 2
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_command_has_help(name):
+    out = rca(name, "--help")
+    assert out.returncode == 0 and f"rca {name}" in out.stdout
+
+
+def test_vehicle_side_commands_never_import_torch():
+    code = ("import sys; from services.cli import COMMANDS, command_parser\n"
+            "[command_parser(n) for n in COMMANDS]\n"
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+def test_keys_and_schema():
+    out = rca("keys", "--vehicle", "chair2")
+    assert "rca/chair2/sensors/camera/image" in out.stdout
+    schema = json.loads(rca("schema", "terrain/costmap").stdout)
+    assert {"header", "cost", "resolution"} <= set(schema["required"])
+    assert json.loads(rca("schema", "terrain/backend", "--request").stdout)["title"] == \
+        "BackendRequest"
+    assert rca("schema", "sensors/sonar").returncode == 2
+
+
+def compose_services() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())["services"]
+
+
+def test_compose_file_validates():
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("docker-compose is missing: .ci/run installs it")
+        pytest.skip("docker-compose (Debian package) is not installed")
+    out = subprocess.run([exe, "-f", str(COMPOSE), "config", "-q"], capture_output=True,
+                         text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+
+
+def test_compose_services_run_real_rca_commands():
+    services = compose_services()
+    assert services["zenohd"]["image"].startswith("eclipse/zenoh:")
+    assert "7447:7447" in services["zenohd"]["ports"]
+    for name, svc in services.items():
+        if name == "zenohd":
+            continue
+        assert svc["image"].startswith("rca-nav"), name
+        assert svc["environment"]["RCA_ZENOH_CONNECT"] == "tcp/zenohd:7447"
+        command = svc["command"]
+        assert command[0] in COMMANDS, f"{name}: {command[0]} is not an rca command"
+        command_parser(command[0]).parse_args(command[1:])   # its flags parse
+
+
+def test_echo_prints_messages_from_the_bus(endpoint):
+    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
+                               endpoint], stderr=subprocess.DEVNULL, cwd=ROOT)
+    try:
+        with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
+            echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", "goal",
+                                     "--count", "2", "--timeout", "20", "--connect", endpoint],
+                                    stdout=subprocess.PIPE, text=True, cwd=ROOT)
+            assert wait_until(lambda: "echo" in bus.alive(0.5), 15)
+            pub = bus.publisher("goal")
+            time.sleep(0.3)
+            pub.put(m.Goal(header=m.Header(stamp=5, frame_id="odom"), point=m.Point2D(x=3, y=1)))
+            pub.put(m.Goal(header=m.Header(stamp=6, frame_id="base_link"), heading=0.5))
+            out, _ = echo.communicate(timeout=20)
+            assert echo.returncode == 0
+            lines = [json.loads(line) for line in out.splitlines()]
+            assert lines[0]["point"] == {"x": 3.0, "y": 1.0} and lines[1]["heading"] == 0.5
+    finally:
+        router.terminate()
+        router.wait(timeout=5)
+
+
+def test_echo_without_router_fails_clearly():
+    out = rca("echo", "goal", "--connect", "tcp/127.0.0.1:9", "--count", "1", timeout=60)
+    assert out.returncode == 1 and "cannot reach the Zenoh router" in out.stdout
+    assert "Traceback" not in out.stderr
