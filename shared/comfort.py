@@ -1,0 +1,148 @@
+"""Perceived Motion Intensity (PMI), live in the estimator and offline in the evaluation.
+
+Per axis (Z, roll, pitch, yaw): μ = w_A·A_max + w_J·J_max + w_AJ·A_max·J_max, where
+A is the linear acceleration for Z and the angular acceleration for the rotation
+axes, J its time derivative, and the maxima are of absolute values.
+
+Jerk from an IMU means differentiating noisy data once (Z) or twice (angular
+jerk from the gyro).  Finite differences would turn sensor noise into huge
+jerks, so A and J come from a Savitzky-Golay fit: a quadratic fitted by least
+squares to the last ``smoothing_s`` of samples (default 0.2 s, 41 samples at
+200 Hz) gives the smoothed value, its first and its second derivative at the
+window's centre.  The fit is exact for motions up to quadratic in time (a
+constant-jerk ramp), it delays the estimate by half the smoothing window, and
+it scales white noise by about 2.6 (first derivative) and 50 (second) at the
+defaults.  A gap restarts the fit, so no derivative spans missing data.
+
+The window PMI uses the maxima over the last ``window_s`` (default 1 s); the
+session PMI uses the maxima over the whole session, the paper's per-run figure.
+
+The default weights are an assumption: de Winkel et al. (2020) give the model's
+form but we found no numeric weights to copy.  We weight acceleration fully,
+jerk by 0.2 s and the product by 0.05 s per unit, so a 1 m/s² bump with a
+10 m/s³ onset scores 1 + 2 + 0.5.  They are configurable per axis.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+AXES = ("z", "roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True)
+class PmiWeights:
+    w_a: float = 1.0
+    w_j: float = 0.2
+    w_aj: float = 0.05
+
+
+def pmi(a_max: float, j_max: float, w: PmiWeights = PmiWeights()) -> float:
+    return w.w_a * a_max + w.w_j * j_max + w.w_aj * a_max * j_max
+
+
+def savgol_rows(length: int, rate_hz: float) -> np.ndarray:
+    """3 x length filter rows: value, first and second derivative at the centre sample."""
+    if length < 5 or length % 2 == 0:
+        raise ValueError("the smoothing window needs an odd number of samples, at least 5")
+    half = length // 2
+    t = (np.arange(length) - half) / rate_hz
+    fit = np.linalg.pinv(np.vander(t, 3, increasing=True))  # c0 + c1 t + c2 t^2
+    return np.vstack([fit[0], fit[1], 2.0 * fit[2]])
+
+
+class _RunningMax:
+    """Maximum over a sliding stamp window (monotonic deque)."""
+
+    def __init__(self, window_ns: int):
+        self.window_ns = window_ns
+        self._q: deque[tuple[int, float]] = deque()
+
+    def push(self, stamp: int, value: float) -> None:
+        q = self._q
+        while q and q[-1][1] <= value:
+            q.pop()
+        q.append((stamp, value))
+        while q[0][0] <= stamp - self.window_ns:
+            q.popleft()
+
+    def value(self) -> float:
+        return self._q[0][1] if self._q else 0.0
+
+
+@dataclass
+class ComfortMeter:
+    """Streaming PMI from (stamp, accel z, roll rate, pitch rate, yaw rate) samples."""
+
+    rate_hz: float = 200.0
+    window_s: float = 1.0
+    smoothing_s: float = 0.2
+    weights: dict[str, PmiWeights] = field(default_factory=lambda: {a: PmiWeights() for a in AXES})
+    max_gap: float = 2.0
+
+    def __post_init__(self):
+        length = int(round(self.smoothing_s * self.rate_hz)) | 1
+        self._rows = savgol_rows(length, self.rate_hz)
+        self._len = length
+        self._buf = np.zeros((2 * length, 4))   # each sample written twice: a contiguous view
+        self._stamps = np.zeros(length, np.int64)
+        self._count = 0
+        self._last = None
+        self._period_ns = 1e9 / self.rate_hz
+        win = int(self.window_s * 1e9)
+        self._a = [_RunningMax(win) for _ in AXES]
+        self._j = [_RunningMax(win) for _ in AXES]
+        self.session_a = np.zeros(4)
+        self.session_j = np.zeros(4)
+        self.restarts = 0
+
+    def push(self, stamp: int, accel_z: float, roll_rate: float, pitch_rate: float,
+             yaw_rate: float) -> None:
+        if self._last is not None:
+            step = stamp - self._last
+            if step <= 0:
+                return
+            if step > self.max_gap * self._period_ns:
+                self._count = 0
+                self.restarts += 1
+        self._last = stamp
+        i = self._count % self._len
+        sample = (accel_z, roll_rate, pitch_rate, yaw_rate)
+        self._buf[i] = sample
+        self._buf[i + self._len] = sample
+        self._stamps[i] = stamp
+        self._count += 1
+        if self._count < self._len:
+            return
+        start = self._count % self._len
+        fit = self._rows @ self._buf[start:start + self._len]   # 3 x 4: value, d1, d2
+        centre = int(self._stamps[(start + self._len // 2) % self._len])
+        a = np.abs(np.array([fit[0, 0], fit[1, 1], fit[1, 2], fit[1, 3]]))
+        j = np.abs(np.array([fit[1, 0], fit[2, 1], fit[2, 2], fit[2, 3]]))
+        for k in range(4):
+            self._a[k].push(centre, a[k])
+            self._j[k].push(centre, j[k])
+        np.maximum(self.session_a, a, out=self.session_a)
+        np.maximum(self.session_j, j, out=self.session_j)
+
+    def window(self) -> dict[str, float]:
+        """PMI per axis over the last ``window_s``."""
+        return {ax: pmi(self._a[k].value(), self._j[k].value(), self.weights[ax])
+                for k, ax in enumerate(AXES)}
+
+    def session(self) -> dict[str, float]:
+        """PMI per axis from the session's maxima."""
+        return {ax: pmi(float(self.session_a[k]), float(self.session_j[k]), self.weights[ax])
+                for k, ax in enumerate(AXES)}
+
+
+def session_pmi(stamps, accel_z, gyro, rate_hz: float = 200.0, **kwargs) -> dict[str, float]:
+    """Offline: the session PMI per axis of a series (gyro: n x 3 roll, pitch, yaw rates)."""
+    meter = ComfortMeter(rate_hz=rate_hz, **kwargs)
+    gyro = np.asarray(gyro, dtype=float)
+    for t, az, (wx, wy, wz) in zip(stamps, accel_z, gyro):
+        meter.push(int(t), float(az), float(wx), float(wy), float(wz))
+    return meter.session()
