@@ -225,6 +225,7 @@ class Bus:
         self._count_lock = threading.Lock()
         self._latencies: deque[float] = deque(maxlen=_LATENCY_SAMPLES)
         self._handler_errors = 0
+        self._counter_sources: list[Callable[[], dict[str, int]]] = []
         self._newest_stamp = 0
         self._errors = RateLimitedLog(log)
         self._declared: list[Any] = []
@@ -403,6 +404,10 @@ class Bus:
                 if stamp > self._newest_stamp:
                     self._newest_stamp = stamp
 
+    def add_counters(self, source: Callable[[], dict[str, int]]) -> None:
+        """Add a node's own counters (``source()`` -> {name: count}) to its stats."""
+        self._counter_sources.append(source)
+
     def snapshot(self, interval_s: float) -> m.Stats:
         """Totals since the bus opened; rates and latencies since the last snapshot."""
         with self._count_lock:
@@ -416,6 +421,7 @@ class Bus:
 
         return m.Stats(header=m.Header(stamp=stamp), service=self.service, interval_s=interval_s,
                        keys=keys, handler_errors=errors,
+                       counters={k: v for src in self._counter_sources for k, v in src().items()},
                        latency_p50_ms=pct(0.5), latency_p99_ms=pct(0.99))
 
     def _stats_loop(self) -> None:

@@ -74,7 +74,7 @@ def slerp(q0, q1, t: float) -> np.ndarray:
     dot = float(np.dot(q0, q1))
     if dot < 0:
         q1, dot = -q1, -dot
-    if dot > 0.9995:
+    if dot > 1.0 - 1e-7:  # nearly equal: normalised lerp (error ~ angle^3)
         q = q0 + t * (q1 - q0)
         return q / np.linalg.norm(q)
     theta = np.arccos(dot)

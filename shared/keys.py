@@ -45,7 +45,7 @@ TOPICS: tuple[Topic, ...] = (
           doc="s_t = [p, q, q_dot, p_ddot]"),
     Topic("state/spectrum", m.Spectrum, "pub", 200 / 128, "estimator", ("recorder",),
           doc="amplitude spectra, 256-sample windows, stride 128"),
-    Topic("comfort", m.Comfort, "pub", 200 / 128, "estimator", ("recorder",),
+    Topic("comfort", m.Comfort, "pub", 2, "estimator", ("recorder",),
           doc="PMI per axis, window and session"),
     Topic("terrain/costmap", m.Costmap, "pub", 5, "terrain", ("planner", "recorder"),
           doc="bird's-eye cost grid in base_link"),

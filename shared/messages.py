@@ -394,6 +394,7 @@ class Stats(Stamped):
     interval_s: float
     keys: dict[str, KeyStats]
     handler_errors: int = 0
+    counters: dict[str, int] = Field(default_factory=dict, description="the service's own")
     latency_p50_ms: float | None = None
     latency_p99_ms: float | None = None
 
