@@ -25,7 +25,6 @@ services:
     ports:
       - "7447:7447"
 
-  # Each service of the stack joins here as it lands, one entry each:
-  #   estimator:
-  #     <<: *rca-service
-  #     command: ["estimator"]
+  estimator:
+    <<: *rca-service
+    command: ["estimator"]

@@ -25,7 +25,6 @@ jerk by 0.2 s and the product by 0.05 s per unit, so a 1 m/s² bump with a
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,25 +53,6 @@ def savgol_rows(length: int, rate_hz: float) -> np.ndarray:
     return np.vstack([fit[0], fit[1], 2.0 * fit[2]])
 
 
-class _RunningMax:
-    """Maximum over a sliding stamp window (monotonic deque)."""
-
-    def __init__(self, window_ns: int):
-        self.window_ns = window_ns
-        self._q: deque[tuple[int, float]] = deque()
-
-    def push(self, stamp: int, value: float) -> None:
-        q = self._q
-        while q and q[-1][1] <= value:
-            q.pop()
-        q.append((stamp, value))
-        while q[0][0] <= stamp - self.window_ns:
-            q.popleft()
-
-    def value(self) -> float:
-        return self._q[0][1] if self._q else 0.0
-
-
 @dataclass
 class ComfortMeter:
     """Streaming PMI from (stamp, accel z, roll rate, pitch rate, yaw rate) samples."""
@@ -92,11 +72,13 @@ class ComfortMeter:
         self._count = 0
         self._last = None
         self._period_ns = 1e9 / self.rate_hz
-        win = int(self.window_s * 1e9)
-        self._a = [_RunningMax(win) for _ in AXES]
-        self._j = [_RunningMax(win) for _ in AXES]
-        self.session_a = np.zeros(4)
-        self.session_j = np.zeros(4)
+        self._window_ns = int(self.window_s * 1e9)
+        # |A| and |J| per axis at each fit centre, a ring that holds more than one window
+        cap = int(self.window_s * self.rate_hz * 1.5) + 2
+        self._aj = np.zeros((cap, 8))
+        self._aj_stamps = np.full(cap, np.iinfo(np.int64).min)
+        self._aj_n = 0
+        self._session = np.zeros(8)
         self.restarts = 0
 
     def push(self, stamp: int, accel_z: float, roll_rate: float, pitch_rate: float,
@@ -119,24 +101,32 @@ class ComfortMeter:
             return
         start = self._count % self._len
         fit = self._rows @ self._buf[start:start + self._len]   # 3 x 4: value, d1, d2
-        centre = int(self._stamps[(start + self._len // 2) % self._len])
-        a = np.abs(np.array([fit[0, 0], fit[1, 1], fit[1, 2], fit[1, 3]]))
-        j = np.abs(np.array([fit[1, 0], fit[2, 1], fit[2, 2], fit[2, 3]]))
-        for k in range(4):
-            self._a[k].push(centre, a[k])
-            self._j[k].push(centre, j[k])
-        np.maximum(self.session_a, a, out=self.session_a)
-        np.maximum(self.session_j, j, out=self.session_j)
+        k = self._aj_n % len(self._aj)
+        np.abs(fit.ravel()[_AJ], out=self._aj[k])
+        self._aj_stamps[k] = self._stamps[(start + self._len // 2) % self._len]
+        self._aj_n += 1
+        np.maximum(self._session, self._aj[k], out=self._session)
 
     def window(self) -> dict[str, float]:
-        """PMI per axis over the last ``window_s``."""
-        return {ax: pmi(self._a[k].value(), self._j[k].value(), self.weights[ax])
-                for k, ax in enumerate(AXES)}
+        """PMI per axis over the last ``window_s`` (of fit centres)."""
+        if self._aj_n == 0:
+            return {ax: 0.0 for ax in AXES}
+        newest = self._aj_stamps[(self._aj_n - 1) % len(self._aj)]
+        recent = self._aj[self._aj_stamps > newest - self._window_ns]
+        return self._pmi(recent.max(axis=0))
 
     def session(self) -> dict[str, float]:
         """PMI per axis from the session's maxima."""
-        return {ax: pmi(float(self.session_a[k]), float(self.session_j[k]), self.weights[ax])
-                for k, ax in enumerate(AXES)}
+        return self._pmi(self._session)
+
+    def _pmi(self, aj: np.ndarray) -> dict[str, float]:
+        a, j = aj[:4].tolist(), aj[4:].tolist()
+        return {ax: pmi(a[k], j[k], self.weights[ax]) for k, ax in enumerate(AXES)}
+
+
+# which entries of the 3 x 4 fit (value, d1, d2 of z, roll, pitch, yaw rates) are A and J:
+# Z: A is the acceleration, J its derivative; rotations: A = d(rate)/dt, J = d2(rate)/dt2
+_AJ = np.array([0, 5, 6, 7, 4, 9, 10, 11])
 
 
 def session_pmi(stamps, accel_z, gyro, rate_hz: float = 200.0, **kwargs) -> dict[str, float]:

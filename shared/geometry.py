@@ -6,6 +6,8 @@ turns the x axis down, positive yaw turns it left.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: columns are the optical axes (x right, y down, z forward) in the body frame (x fwd, y left, z up)
@@ -65,20 +67,31 @@ def rpy_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def yaw_of(q) -> float:
     x, y, z, w = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def slerp(q0, q1, t: float) -> np.ndarray:
-    """Spherical interpolation between unit quaternions, ``t`` in [0, 1]."""
-    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
-    dot = float(np.dot(q0, q1))
+def up_in_body(q) -> tuple[float, float, float]:
+    """The world's z axis seen in the body frame: Rᵀ (0, 0, 1) for orientation ``q``."""
+    x, y, z, w = q
+    return 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+
+
+def slerp(q0, q1, t: float) -> tuple[float, float, float, float]:
+    """Spherical interpolation between unit quaternions, ``t`` in [0, 1] (scalar math: fast)."""
+    x0, y0, z0, w0 = q0
+    x1, y1, z1, w1 = q1
+    dot = x0 * x1 + y0 * y1 + z0 * z1 + w0 * w1
     if dot < 0:
-        q1, dot = -q1, -dot
+        x1, y1, z1, w1, dot = -x1, -y1, -z1, -w1, -dot
     if dot > 1.0 - 1e-7:  # nearly equal: normalised lerp (error ~ angle^3)
-        q = q0 + t * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
+        a, b = 1.0 - t, t
+    else:
+        theta = math.acos(dot)
+        sin = math.sin(theta)
+        a, b = math.sin((1 - t) * theta) / sin, math.sin(t * theta) / sin
+    q = (a * x0 + b * x1, a * y0 + b * y1, a * z0 + b * z1, a * w0 + b * w1)
+    n = math.sqrt(sum(c * c for c in q))
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def transform(r: np.ndarray, t) -> np.ndarray:

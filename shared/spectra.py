@@ -78,8 +78,7 @@ class SpectrumWindower:
         self._period_ns = 1e9 / self.rate_hz
         cap = 2 * self.window
         self._stamps = np.zeros(cap, np.int64)
-        self._values = np.zeros((cap, 3))
-        self._poses = np.zeros((cap, 4))  # x, y, z, yaw
+        self._rows = np.zeros((cap, 7))  # roll rate, pitch rate, accel z | x, y, z, yaw
         self._n = 0
         self._since_emit = 0
 
@@ -104,13 +103,12 @@ class SpectrumWindower:
                 self.reset()
         if self._n == len(self._stamps):  # keep what the next window needs, contiguous
             keep = self.window - 1
-            for arr in (self._stamps, self._values, self._poses):
+            for arr in (self._stamps, self._rows):
                 arr[:keep] = arr[self._n - keep:self._n]
             self._n = keep
         i = self._n
         self._stamps[i] = stamp
-        self._values[i] = (roll_rate, pitch_rate, accel_z)
-        self._poses[i] = (x, y, z, yaw)
+        self._rows[i] = (roll_rate, pitch_rate, accel_z, x, y, z, yaw)
         self._n += 1
         self._since_emit += 1
         self.stats.samples += 1
@@ -121,12 +119,12 @@ class SpectrumWindower:
 
     def _emit(self) -> Window:
         lo, hi = self._n - self.window, self._n
-        poses = self._poses[lo:hi]
+        poses = self._rows[lo:hi, 3:]
         steps = np.diff(poses[:, :2], axis=0)
         self.stats.windows += 1
         return Window(
             start_stamp=int(self._stamps[lo]), end_stamp=int(self._stamps[hi - 1]),
-            amplitudes=amplitude_spectrum(self._values[lo:hi]),
+            amplitudes=amplitude_spectrum(self._rows[lo:hi, :3]),
             mean_position=poses[:, :3].mean(axis=0),
             mean_heading=float(np.arctan2(np.sin(poses[:, 3]).mean(), np.cos(poses[:, 3]).mean())),
             path_length=float(np.hypot(steps[:, 0], steps[:, 1]).sum()))

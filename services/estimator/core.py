@@ -67,7 +67,8 @@ class EstimatorCore:
                                     smoothing_s=self.s.comfort_smoothing_s,
                                     weights=self.s.pmi_weights())
         self._g = np.array([0.0, 0.0, self.s.gravity])
-        self._odom: deque[tuple[int, np.ndarray, np.ndarray, bool]] = deque(maxlen=200)
+        # (stamp, position xyz, quaternion xyzw, moving), plain tuples: this is the hot path
+        self._odom: deque[tuple[int, tuple, tuple, bool]] = deque(maxlen=200)
         self._pending: deque[m.Imu] = deque()
         self._last_imu_stamp = -1
         self._last_processed = -1
@@ -76,7 +77,8 @@ class EstimatorCore:
         self._still_accel = np.zeros((STILL_SAMPLES, 3))
         self._still_n = 0
         self._r_filter: np.ndarray | None = None   # filter orientation, base in odom
-        self._position = np.zeros(3)
+        self._last_quat: tuple | None = None        # the last odometry orientation
+        self._position = (0.0, 0.0, 0.0)
         self._next_comfort = None
         self.counters = {"imu_dropped_nonfinite": 0, "imu_out_of_order": 0,
                          "odom_out_of_order": 0, "states_from_filter": 0, "spectrum_gaps": 0,
@@ -94,8 +96,7 @@ class EstimatorCore:
             return []
         tw = msg.twist
         moving = max(abs(tw.linear.x), abs(tw.linear.y), abs(tw.angular.z)) > 1e-3
-        self._odom.append((stamp, np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]),
-                           moving))
+        self._odom.append((stamp, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), moving))
         return self._flush()
 
     def on_imu(self, msg: m.Imu) -> list[m.Message]:
@@ -123,7 +124,8 @@ class EstimatorCore:
             if t0 <= stamp:
                 (_, p0, q0, mv0), (t1, p1, q1, mv1) = odom[i - 1], odom[i]
                 a = (stamp - t0) / (t1 - t0)
-                return p0 + a * (p1 - p0), geometry.slerp(q0, q1, a), mv0 or mv1
+                position = tuple(c0 + a * (c1 - c0) for c0, c1 in zip(p0, p1))
+                return position, geometry.slerp(q0, q1, a), mv0 or mv1
         return odom[0][1], odom[0][2], odom[0][3]
 
     def _flush(self) -> list[m.Message]:
@@ -145,6 +147,8 @@ class EstimatorCore:
     def _filter_orientation(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
         """Complementary filter step: integrate the gyro, pull the tilt toward gravity."""
         r = self._r_filter
+        if r is None and self._last_quat is not None:
+            r = geometry.quat_to_matrix(self._last_quat)    # odometry just stopped
         if r is None:
             # first sample without any odometry: roll and pitch from gravity, yaw 0
             ax, ay, az = accel
@@ -168,27 +172,30 @@ class EstimatorCore:
     def _process(self, imu: m.Imu, pose) -> list[m.Message]:
         stamp = imu.header.stamp
         w, f = imu.angular_velocity, imu.linear_acceleration
-        gyro = np.array([w.x, w.y, w.z]) - self._bias
-        accel = np.array([f.x, f.y, f.z])
+        bx, by, bz = self._bias
+        gyro = (w.x - bx, w.y - by, w.z - bz)
         dt = (stamp - self._last_processed) * 1e-9 if self._last_processed >= 0 else 0.0
         self._last_processed = stamp
         if pose is not None:
             position, quat, _ = pose
-            r = geometry.quat_to_matrix(quat)
-            self._r_filter = r
+            self._r_filter = None       # restarts from the odometry orientation when needed
+            self._last_quat = quat
             self._position = position
             source = "odometry"
         else:
-            r = self._filter_orientation(gyro, accel, min(dt, 0.05))
-            quat = geometry.matrix_to_quat(r)
+            r = self._filter_orientation(np.array(gyro), np.array([f.x, f.y, f.z]), min(dt, 0.05))
+            quat = tuple(geometry.matrix_to_quat(r))
             position = self._position
             source = "imu_filter"
             self.counters["states_from_filter"] += 1
-        lin = accel - r.T @ self._g
+        ux, uy, uz = geometry.up_in_body(quat)
+        g = self.s.gravity
         state = m.VehicleState(
             header=m.Header(stamp=stamp, frame_id="odom"),
-            position=m.Vector3.from_array(position), orientation=m.Quaternion.from_array(quat),
-            angular_velocity=m.Vector3.from_array(gyro), linear_acceleration=m.Vector3.from_array(lin),
+            position=m.Vector3(x=position[0], y=position[1], z=position[2]),
+            orientation=m.Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
+            angular_velocity=m.Vector3(x=gyro[0], y=gyro[1], z=gyro[2]),
+            linear_acceleration=m.Vector3(x=f.x - g * ux, y=f.y - g * uy, z=f.z - g * uz),
             orientation_source=source)
         return [state] + self._spectrum_and_comfort(state)
 
@@ -197,7 +204,8 @@ class EstimatorCore:
         out: list[m.Message] = []
         stamp = state.header.stamp
         w, a, p = state.angular_velocity, state.linear_acceleration, state.position
-        yaw = geometry.yaw_of(state.orientation.as_array())
+        o = state.orientation
+        yaw = geometry.yaw_of((o.x, o.y, o.z, o.w))
         win = self.windower.push(stamp, w.x, w.y, a.z, p.x, p.y, p.z, yaw)
         self.counters["spectrum_gaps"] = self.windower.stats.gaps
         self.counters["rate_mismatches"] = self.windower.stats.rate_mismatches
