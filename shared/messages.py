@@ -196,6 +196,7 @@ class GroundTruth(Stamped):
     pose: Pose
     terrain_class: str
     region: str
+    blocked: bool = Field(default=False, description="pressed against a curb or the world's edge")
 
 
 # --- estimator ----------------------------------------------------------------------------

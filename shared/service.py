@@ -82,7 +82,8 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
                      cfg.zenoh.listen or cfg.zenoh.connect)
             try:
                 while not stop.wait(0.1):
-                    pass
+                    if getattr(node, "done", False):   # a node that finishes by itself
+                        break
             finally:
                 if node is not None:
                     node.close()

@@ -1,0 +1,63 @@
+"""``rca sim``: the simulated wheelchair, publishing camera, IMU, odometry and points.
+
+    rca sim --scenario scene1_curb_ramp [--speed 2] [--seed 1] [--jpeg 90]
+    rca sim --scenario collect --snapshot out/      # PNGs of a camera frame and the map
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shared.service import add_bus_arguments, run_service
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="scene1_curb_ramp",
+                        help="a name under scenarios/ or a TOML file")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="real-time factor (0: as fast as possible)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--jpeg", type=int, default=0, metavar="QUALITY",
+                        help="publish JPEG images of this quality (0: raw rgb8)")
+    parser.add_argument("--duration", type=float, default=0.0,
+                        help="stop after this much sim time, s (0: run until stopped)")
+    parser.add_argument("--snapshot", metavar="DIR",
+                        help="write camera.png and map.png after --duration, then exit (no bus)")
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.sim import scenario as scenarios
+    from services.sim.core import SimCore
+    from shared.config import ConfigError
+    from shared.service import config_from_args, setup_logging
+
+    setup_logging(args.log_level)
+    try:
+        cfg = config_from_args(args)
+        scene = scenarios.load(args.scenario)
+    except (ConfigError, ValueError) as exc:
+        print(f"rca sim: {exc}", file=sys.stderr)
+        return 2
+    if not 0 <= args.jpeg <= 100 or args.speed < 0:
+        print("rca sim: --jpeg takes 0..100 and --speed 0 or more", file=sys.stderr)
+        return 2
+
+    def make_core():
+        return SimCore(scene, cfg, seed=args.seed, jpeg_quality=args.jpeg or None)
+
+    if args.snapshot:
+        from services.sim.snapshot import write_snapshot
+        for path in write_snapshot(make_core(), args.snapshot, args.duration):
+            print(path)
+        return 0
+
+    from services.sim.node import SimNode
+    return run_service("sim", lambda bus, _cfg: SimNode(bus, make_core(), args.speed,
+                                                        args.duration), args)
+
+
+if __name__ == "__main__":
+    from services.cli import main
+    sys.exit(main(["sim", *sys.argv[1:]]))

@@ -1,0 +1,314 @@
+"""The simulator core: a wheelchair in a scenario's world, stepped in sim time.
+
+Pure and deterministic for a seed: no Zenoh, no threads, no wall clock.  Each
+``step()`` advances one IMU period and returns the sensor messages due then:
+IMU every step, odometry and ground truth at ``rates.odom_hz``, points at
+``rates.points_hz``, the camera at ``camera.rate_hz`` (camera info once a
+second), a clock at 10 Hz.
+
+**Drive.**  A differential-drive base follows ``cmd_vel`` with acceleration
+limits.  With no command for 0.5 s of sim time it stops; a non-finite or
+out-of-range command is refused, counted, and the base slows to a stop.
+Rolling resistance limits the speed the motors' power can hold (soft grass
+and loose gravel slow it) and eats into the acceleration.  A step in the
+ground elevation (a curb) higher than ``MAX_STEP`` under any wheel blocks the
+motion: the base stops against it; a ramp lets it pass.
+
+**Vertical dynamics.**  The body (heave, roll, pitch) rides on four
+spring-dampers whose lower ends follow the ground height at the wheels.  A
+wheel rests on the highest point across its tyre width.  Soft ground adds
+damping.
+
+**IMU** at base_link: the specific force Rᵀ(a + g ẑ) and the body rates, with
+white noise and a constant bias drawn from the seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.sim.render import Renderer, pose_matrix
+from services.sim.scenario import Scenario
+from services.sim.world import World
+from shared import geometry
+from shared import messages as m
+from shared.camera import PinholeCamera
+from shared.config import VehicleConfig
+
+G = 9.80665
+MAX_STEP = 0.04          # m: the highest ground step the chair can roll over
+CMD_TIMEOUT_S = 0.5
+MAX_LINEAR = 2.0         # m/s: commands beyond these are refused
+MAX_ANGULAR = 3.0        # rad/s
+TYRE_OFFSETS = (-0.02, 0.0, 0.02)   # m across each tyre
+
+
+@dataclass(frozen=True)
+class Chassis:
+    mass: float = 110.0                  # kg, chair and user
+    inertia_roll: float = 8.0            # kg m^2
+    inertia_pitch: float = 11.0
+    wheels: tuple = ((0.25, 0.28), (0.25, -0.28), (-0.23, 0.28), (-0.23, -0.28))  # x, y, m
+    stiffness: float = 20000.0           # N/m per wheel: ~4 Hz heave
+    damping: float = 400.0               # N s/m per wheel
+    max_accel: float = 1.0               # m/s^2
+    max_yaw_accel: float = 2.0           # rad/s^2
+    motor_power: float = 120.0           # W: sets the top speed on soft ground
+    accel_noise: float = 0.02            # m/s^2
+    gyro_noise: float = 0.002            # rad/s
+    accel_bias: float = 0.02
+    gyro_bias: float = 0.003
+
+
+class SimCore:
+    def __init__(self, scenario: Scenario, cfg: VehicleConfig, seed: int = 0,
+                 jpeg_quality: int | None = None, render: bool = True,
+                 chassis: Chassis = Chassis()):
+        self.scenario, self.cfg, self.seed = scenario, cfg, seed
+        self.ch = chassis
+        self.jpeg_quality = jpeg_quality
+        self.world = World(scenario, seed)
+        self.camera = PinholeCamera.from_settings(cfg.camera)
+        self.renderer = Renderer(self.camera, self.world.albedo, self.world.render_res, seed) \
+            if render else None
+        self.rng = np.random.default_rng(seed + 7)
+        self.dt_ns = round(1e9 / cfg.rates.imu_hz)
+        self.t_ns = 0
+        self._tick = 0
+        self._periods = {
+            "odom": round(cfg.rates.imu_hz / cfg.rates.odom_hz),
+            "points": round(cfg.rates.imu_hz / cfg.rates.points_hz),
+            "camera": round(cfg.rates.imu_hz / cfg.camera.rate_hz),
+            "info": round(cfg.rates.imu_hz),
+            "clock": round(cfg.rates.imu_hz / 10),
+        }
+        self._accel_bias = self.rng.normal(0, chassis.accel_bias, 3)
+        self._gyro_bias = self.rng.normal(0, chassis.gyro_bias, 3)
+        x, y, yaw = scenario.start
+        self.x, self.y, self.yaw = x, y, yaw
+        self.v = self.w = 0.0
+        self._a_fwd = 0.0
+        contact = self._contact_heights(self.x, self.y, self.yaw)
+        self.z = float(contact.mean())           # body height, world
+        self.roll = self.pitch = 0.0
+        self.vz = self.vroll = self.vpitch = 0.0
+        self.az = 0.0
+        self._road = contact
+        self._cmd = (0.0, 0.0)
+        self._cmd_time = None
+        self._route = list(scenario.route) * scenario.route_loops
+        self._route_i = 0
+        self._wx = np.array([p[0] for p in chassis.wheels])
+        self._wy = np.array([p[1] for p in chassis.wheels])
+        self.blocked = False
+        self.counters = {"cmd_refused": 0, "cmd_timeouts": 0, "curb_contacts": 0}
+        self.trajectory: list[tuple[float, float]] = [(x, y)]
+        self._seq = {}
+
+    # --- commands -------------------------------------------------------------------------
+
+    def command(self, msg: m.TwistStamped) -> bool:
+        """Take a velocity command; refuse (and count) a non-finite or out-of-range one."""
+        v, w = msg.twist.linear.x, msg.twist.angular.z
+        if not (math.isfinite(v) and math.isfinite(w)) or abs(v) > MAX_LINEAR \
+                or abs(w) > MAX_ANGULAR:
+            self.counters["cmd_refused"] += 1
+            self._cmd = (0.0, 0.0)
+            return False
+        self._cmd = (v, w)
+        self._cmd_time = self.t_ns
+        return True
+
+    def _autopilot(self) -> tuple[float, float] | None:
+        """The scenario's scripted route: pure pursuit at ``route_speed``."""
+        if not self._route:
+            return None
+        while self._route_i < len(self._route):
+            gx, gy = self._route[self._route_i]
+            dx, dy = gx - self.x, gy - self.y
+            if math.hypot(dx, dy) > 0.4:
+                break
+            self._route_i += 1
+        else:
+            return 0.0, 0.0
+        heading = math.atan2(dy, dx) - self.yaw
+        heading = math.atan2(math.sin(heading), math.cos(heading))
+        speed = self.scenario.route_speed * max(0.0, math.cos(heading))
+        return speed, max(-1.0, min(1.0, 2.0 * heading))
+
+    @property
+    def route_done(self) -> bool:
+        return bool(self._route) and self._route_i >= len(self._route)
+
+    # --- the ground under the wheels ----------------------------------------------------------
+
+    def _wheel_points(self, x, y, yaw, offsets=TYRE_OFFSETS):
+        c, s = math.cos(yaw), math.sin(yaw)
+        px, py = [], []
+        for wx, wy in self.ch.wheels:
+            for o in offsets:
+                bx, by = wx, wy + o
+                px.append(x + c * bx - s * by)
+                py.append(y + s * bx + c * by)
+        return np.array(px), np.array(py)
+
+    def _contact_heights(self, x, y, yaw) -> np.ndarray:
+        px, py = self._wheel_points(x, y, yaw)
+        return self.world.height(px, py).reshape(4, len(TYRE_OFFSETS)).max(axis=1)
+
+    def _steps_ahead(self, x, y, yaw) -> bool:
+        """Whether moving to (x, y, yaw) puts a wheel across a step higher than MAX_STEP."""
+        if not self.world.has_steps:
+            return False
+        now = self.world.elevation(*self._wheel_points(self.x, self.y, self.yaw))
+        new = self.world.elevation(*self._wheel_points(x, y, yaw))
+        return bool(np.abs(new - now).max() > MAX_STEP)
+
+    # --- one step -------------------------------------------------------------------------
+
+    def step(self) -> list[m.Message]:
+        dt = self.dt_ns * 1e-9
+        self._drive(dt)
+        self._vertical(dt)
+        self.t_ns += self.dt_ns
+        self._tick += 1
+        return self._sensors()
+
+    def _drive(self, dt: float) -> None:
+        cmd = self._autopilot()
+        if cmd is None:
+            cmd = self._cmd
+            if self._cmd_time is None or self.t_ns - self._cmd_time > CMD_TIMEOUT_S * 1e9:
+                if self._cmd_time is not None and cmd != (0.0, 0.0):
+                    self.counters["cmd_timeouts"] += 1
+                cmd = self._cmd = (0.0, 0.0)
+        v_cmd, w_cmd = cmd
+        terrain = self.world.terrain_at(self.x, self.y)
+        crr = terrain.rolling_resistance
+        v_top = self.ch.motor_power / (self.ch.mass * G * max(crr, 1e-3))
+        v_target = max(-v_top, min(v_top, v_cmd))
+        a_max = max(0.1, self.ch.max_accel - G * crr)
+        dv = max(-a_max * dt, min(a_max * dt, v_target - self.v))
+        if abs(v_target) < abs(self.v) and v_target * self.v >= 0:   # resistance helps braking
+            dv = max(-(self.ch.max_accel + G * crr) * dt, min((self.ch.max_accel + G * crr) * dt,
+                                                               v_target - self.v))
+        dw = max(-self.ch.max_yaw_accel * dt, min(self.ch.max_yaw_accel * dt, w_cmd - self.w))
+        v, w = self.v + dv, self.w + dw
+        yaw = self.yaw + w * dt
+        x = self.x + v * math.cos(yaw) * dt
+        y = self.y + v * math.sin(yaw) * dt
+        inside = 0.3 <= x <= self.world.size_x - 0.3 and 0.3 <= y <= self.world.size_y - 0.3
+        if not inside or self._steps_ahead(x, y, yaw):
+            if not self.blocked:
+                self.counters["curb_contacts"] += 1
+            self.blocked = True
+            self._a_fwd = -self.v / dt if dt else 0.0
+            self.v = self.w = 0.0
+            return
+        self.blocked = False
+        self._a_fwd = dv / dt
+        self.v, self.w, self.x, self.y, self.yaw = v, w, x, y, yaw
+        if math.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.05:
+            self.trajectory.append((x, y))
+
+    def _vertical(self, dt: float) -> None:
+        ch = self.ch
+        road = self._contact_heights(self.x, self.y, self.yaw)
+        road_rate = (road - self._road) / dt
+        self._road = road
+        damping = ch.damping * self.world.terrain_at(self.x, self.y).damping_scale
+        wx, wy = self._wx, self._wy
+        corner = self.z - wx * self.pitch + wy * self.roll
+        corner_rate = self.vz - wx * self.vpitch + wy * self.vroll
+        force = ch.stiffness * (road - corner) + damping * (road_rate - corner_rate)
+        self.az = float(force.sum() / ch.mass)
+        a_roll = float((force * wy).sum() / ch.inertia_roll)
+        a_pitch = float(-(force * wx).sum() / ch.inertia_pitch)
+        self.vz += self.az * dt
+        self.vroll += a_roll * dt
+        self.vpitch += a_pitch * dt
+        self.z += self.vz * dt
+        self.roll += self.vroll * dt
+        self.pitch += self.vpitch * dt
+
+    # --- sensors --------------------------------------------------------------------------
+
+    def _header(self, frame: str) -> m.Header:
+        return m.Header(stamp=self.t_ns, frame_id=frame)
+
+    def _due(self, name: str) -> bool:
+        return self._tick % self._periods[name] == 0
+
+    def _sensors(self) -> list[m.Message]:
+        out: list[m.Message] = [self._imu()]
+        if self._due("odom"):
+            out += [self._odometry(), self._ground_truth()]
+        if self._due("points"):
+            out.append(self._points())
+        if self._due("clock"):
+            out.append(m.Clock(header=self._header(""), real_time_factor=0.0))
+        if self._due("info") or self._tick == 1:
+            out.append(self.camera.to_info(self._header("camera_optical")))
+        if self._due("camera") and self.renderer is not None:
+            out.append(self._image())
+        return out
+
+    def rotation(self) -> np.ndarray:
+        return geometry.rpy_to_matrix(self.roll, self.pitch, self.yaw)
+
+    def _imu(self) -> m.Imu:
+        r = self.rotation()
+        a_world = np.array([self._a_fwd * math.cos(self.yaw) - self.v * self.w * math.sin(self.yaw),
+                            self._a_fwd * math.sin(self.yaw) + self.v * self.w * math.cos(self.yaw),
+                            self.az + G])
+        f = r.T @ a_world + self._accel_bias + self.rng.normal(0, self.ch.accel_noise, 3)
+        # body rates of small roll/pitch with a yaw rate on top
+        gyro = np.array([self.vroll, self.vpitch, self.w]) + self._gyro_bias \
+            + self.rng.normal(0, self.ch.gyro_noise, 3)
+        return m.Imu(header=self._header("base_link"), angular_velocity=m.Vector3.from_array(gyro),
+                     linear_acceleration=m.Vector3.from_array(f))
+
+    def _pose(self) -> m.Pose:
+        q = geometry.rpy_to_quat(self.roll, self.pitch, self.yaw)
+        return m.Pose(position=m.Vector3(x=self.x, y=self.y, z=self.z),
+                      orientation=m.Quaternion.from_array(q))
+
+    def _odometry(self) -> m.Odometry:
+        return m.Odometry(header=self._header("odom"), child_frame_id="base_link", pose=self._pose(),
+                          twist=m.Twist(linear=m.Vector3(x=self.v), angular=m.Vector3(z=self.w)))
+
+    def _ground_truth(self) -> m.GroundTruth:
+        idx = self.world.region_index(self.x, self.y)
+        return m.GroundTruth(header=self._header("odom"), pose=self._pose(),
+                             terrain_class=self.world.classes[idx],
+                             region=self.world.region_ids[idx], blocked=self.blocked)
+
+    _POINTS_X = np.arange(0.3, 6.05, 0.1)
+    _POINTS_Y = np.arange(-3.0, 3.05, 0.1)
+
+    def _points(self) -> m.PointCloud:
+        """Lidar-like samples of the ground ahead, in base_link."""
+        bx, by = np.meshgrid(self._POINTS_X, self._POINTS_Y)
+        bx, by = bx.ravel(), by.ravel()
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        wx, wy = self.x + c * bx - s * by, self.y + s * bx + c * by
+        keep = (wx > 0) & (wy > 0) & (wx < self.world.size_x) & (wy < self.world.size_y)
+        wz = self.world.height(wx[keep], wy[keep]) + self.rng.normal(0, 0.005, keep.sum())
+        world = np.column_stack([wx[keep], wy[keep], wz])
+        base = (world - [self.x, self.y, self.z]) @ self.rotation()
+        return m.PointCloud(header=self._header("base_link"), points=base.astype(np.float32))
+
+    def _image(self) -> m.Image:
+        ground = float(self.world.elevation(self.x, self.y))
+        pose = pose_matrix(self.x, self.y, self.z, self.roll, self.pitch, self.yaw)
+        pixels = self.renderer.render(pose, ground)
+        return m.Image.from_array(self._header("camera_optical"), pixels, "rgb8",
+                                  jpeg_quality=self.jpeg_quality)
+
+    def render_now(self) -> np.ndarray:
+        ground = float(self.world.elevation(self.x, self.y))
+        return self.renderer.render(pose_matrix(self.x, self.y, self.z, self.roll, self.pitch,
+                                                self.yaw), ground)

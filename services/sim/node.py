@@ -1,0 +1,60 @@
+"""The sim node: steps the core in sim time, paced to ``--speed`` x real time, and
+publishes every sensor key; ``cmd_vel`` drives it."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+
+from services.sim.core import SimCore
+from shared import messages as m
+from shared.bus import Bus
+
+log = logging.getLogger("rca.sim")
+
+OUTPUTS = {m.Imu: "sensors/imu", m.Image: "sensors/camera/image",
+           m.CameraInfo: "sensors/camera/info", m.PointCloud: "sensors/points",
+           m.Odometry: "odom", m.Clock: "clock", m.GroundTruth: "sim/ground_truth"}
+BATCH = 10   # steps per pacing check (50 ms of sim time at 200 Hz)
+
+
+class SimNode:
+    def __init__(self, bus: Bus, core: SimCore, speed: float = 1.0, duration_s: float = 0.0):
+        self.core, self.speed, self.duration_s = core, speed, duration_s
+        self._pubs = {model: bus.publisher(name) for model, name in OUTPUTS.items()}
+        self._commands: deque[m.TwistStamped] = deque(maxlen=64)
+        bus.subscribe("cmd_vel", self._commands.append)
+        bus.add_counters(lambda: dict(core.counters))
+        self._stop = threading.Event()
+        self.done = False
+        self._thread = threading.Thread(target=self._run, name="rca-sim-loop", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        wall0, sim0 = time.monotonic(), self.core.t_ns
+        rtf = 0.0
+        while not self._stop.is_set():
+            for _ in range(BATCH):
+                while self._commands:
+                    self.core.command(self._commands.popleft())
+                for msg in self.core.step():
+                    if isinstance(msg, m.Clock):
+                        msg.real_time_factor = rtf
+                    self._pubs[type(msg)].put(msg)
+            sim_s = (self.core.t_ns - sim0) * 1e-9
+            if self.duration_s and sim_s >= self.duration_s:
+                log.info("sim: %.1f s of sim time done", sim_s)
+                self.done = True
+                return
+            wall = time.monotonic() - wall0
+            rtf = sim_s / wall if wall > 0 else 0.0
+            if self.speed > 0:
+                ahead = sim_s / self.speed - wall
+                if ahead > 0:
+                    self._stop.wait(ahead)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)

@@ -1,0 +1,107 @@
+"""The world of a scenario: where each terrain lies, how high the ground is, what it looks like."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.sim.scenario import Scenario
+from services.sim.terrain import Terrain, TerrainParams
+
+REGION_RES = 0.02   # m per cell of the region map
+
+
+class World:
+    def __init__(self, scenario: Scenario, seed: int = 0, render_res: float = 0.01):
+        self.scenario = scenario
+        self.size_x, self.size_y = scenario.size
+        self.render_res = render_res
+        background = TerrainParams(terrain=scenario.background)
+        params = [background] + list(scenario.regions)
+        self.region_ids = ["background"] + [r.id for r in scenario.regions]
+        self.terrains = [Terrain(p, seed * 1000 + i) for i, p in enumerate(params)]
+        self.classes = [t.kind for t in self.terrains]
+        nx, ny = int(np.ceil(self.size_x / REGION_RES)), int(np.ceil(self.size_y / REGION_RES))
+        self.region_map = np.zeros((ny, nx), np.int16)
+        for i, region in enumerate(scenario.regions, start=1):
+            poly = np.array(region.vertices()) / REGION_RES
+            cv2.fillPoly(self.region_map, [np.round(poly).astype(np.int32)], int(i))
+        self._bounds = [self._region_bounds(i) for i in range(len(params))]
+        self._flat_elevation = np.array([t.p.elevation for t in self.terrains])
+        self._ramps = [i for i, t in enumerate(self.terrains) if t.p.elevation_to is not None]
+        self.has_steps = bool(self._ramps) or bool(np.any(self._flat_elevation != 0))
+        self.albedo = self._render_albedo()
+
+    def _region_bounds(self, i: int):
+        if i == 0:
+            return 0.0, 0.0, self.size_x, self.size_y
+        v = np.array(self.scenario.regions[i - 1].vertices())
+        return v[:, 0].min(), v[:, 1].min(), v[:, 0].max(), v[:, 1].max()
+
+    # --- queries (vectorised over points) ---------------------------------------------------
+
+    def region_at(self, x, y) -> np.ndarray:
+        """Region index (0: background) at world points."""
+        rows, cols = self.region_map.shape
+        col = (np.asarray(x, float) * (1 / REGION_RES)).astype(np.int64)
+        row = (np.asarray(y, float) * (1 / REGION_RES)).astype(np.int64)
+        return self.region_map[np.minimum(np.maximum(row, 0), rows - 1),
+                               np.minimum(np.maximum(col, 0), cols - 1)]
+
+    def region_index(self, x: float, y: float) -> int:
+        """``region_at`` for one point, without numpy overhead."""
+        rows, cols = self.region_map.shape
+        col = min(max(int(x / REGION_RES), 0), cols - 1)
+        row = min(max(int(y / REGION_RES), 0), rows - 1)
+        return int(self.region_map[row, col])
+
+    def elevation(self, x, y, idx=None) -> np.ndarray:
+        """Ground elevation without texture: region elevations, ramps rising linearly."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        idx = self.region_at(x, y) if idx is None else idx
+        out = self._flat_elevation[idx]
+        for i in self._ramps:
+            mask = idx == i
+            if not mask.any():
+                continue
+            t = self.terrains[i]
+            x0, y0, x1, y1 = self._bounds[i]
+            axis = t.p.ramp_axis
+            coord, lo, hi = (x[mask], x0, x1) if axis.endswith("x") else (y[mask], y0, y1)
+            frac = np.clip((coord - lo) / (hi - lo), 0, 1)
+            if axis.startswith("-"):
+                frac = 1 - frac
+            out[mask] = t.p.elevation + (t.p.elevation_to - t.p.elevation) * frac
+        return out
+
+    def height(self, x, y) -> np.ndarray:
+        """Full ground height: elevation plus each terrain's surface texture and sinkage."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        idx = self.region_at(x, y)
+        out = self.elevation(x, y, idx)
+        for i in np.unique(idx):
+            mask = idx == i
+            out[mask] += self.terrains[i].roughness(x[mask], y[mask])
+        return out
+
+    def terrain_at(self, x: float, y: float) -> Terrain:
+        return self.terrains[self.region_index(x, y)]
+
+    # --- appearance -------------------------------------------------------------------------
+
+    def _render_albedo(self) -> np.ndarray:
+        """The top-down RGB map the camera sees, row = y, col = x, at ``render_res``."""
+        res = self.render_res
+        nx, ny = int(np.ceil(self.size_x / res)), int(np.ceil(self.size_y / res))
+        out = np.zeros((ny, nx, 3), np.uint8)
+        scale = REGION_RES / res
+        big = cv2.resize(self.region_map, (nx, ny), interpolation=cv2.INTER_NEAREST) \
+            if scale != 1 else self.region_map
+        for i, t in enumerate(self.terrains):
+            mask = big == i
+            if not mask.any():
+                continue
+            tile = t.texture(res)
+            reps = (ny // tile.shape[0] + 1, nx // tile.shape[1] + 1, 1)
+            out[mask] = np.tile(tile, reps)[:ny, :nx][mask]
+        return out
