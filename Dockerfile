@@ -10,6 +10,7 @@ COPY services ./services
 RUN pip install .
 
 COPY config ./config
+COPY scenarios ./scenarios
 RUN mkdir -p /app/models /app/sessions
 
 # the services find the router through the environment (see docker-compose.yml)

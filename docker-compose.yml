@@ -28,3 +28,8 @@ services:
   estimator:
     <<: *rca-service
     command: ["estimator"]
+
+  sim:
+    <<: *rca-service
+    command: ["sim", "--scenario", "scene1_curb_ramp"]
+    profiles: ["sim"]

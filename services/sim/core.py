@@ -43,7 +43,8 @@ MAX_STEP = 0.04          # m: the highest ground step the chair can roll over
 CMD_TIMEOUT_S = 0.5
 MAX_LINEAR = 2.0         # m/s: commands beyond these are refused
 MAX_ANGULAR = 3.0        # rad/s
-TYRE_OFFSETS = (-0.02, 0.0, 0.02)   # m across each tyre
+TYRE_OFFSETS = (-0.02, 0.0, 0.02)   # m across each tyre: it rests on the highest point
+PATCH_OFFSETS = (-0.0075, 0.0075)   # m along the tyre: its contact patch averages
 
 
 @dataclass(frozen=True)
@@ -145,19 +146,21 @@ class SimCore:
 
     # --- the ground under the wheels ----------------------------------------------------------
 
-    def _wheel_points(self, x, y, yaw, offsets=TYRE_OFFSETS):
+    def _wheel_points(self, x, y, yaw, across=TYRE_OFFSETS, along=(0.0,)):
         c, s = math.cos(yaw), math.sin(yaw)
         px, py = [], []
         for wx, wy in self.ch.wheels:
-            for o in offsets:
-                bx, by = wx, wy + o
-                px.append(x + c * bx - s * by)
-                py.append(y + s * bx + c * by)
+            for a in along:
+                for o in across:
+                    bx, by = wx + a, wy + o
+                    px.append(x + c * bx - s * by)
+                    py.append(y + s * bx + c * by)
         return np.array(px), np.array(py)
 
     def _contact_heights(self, x, y, yaw) -> np.ndarray:
-        px, py = self._wheel_points(x, y, yaw)
-        return self.world.height(px, py).reshape(4, len(TYRE_OFFSETS)).max(axis=1)
+        px, py = self._wheel_points(x, y, yaw, along=PATCH_OFFSETS)
+        h = self.world.height(px, py).reshape(4, len(PATCH_OFFSETS), len(TYRE_OFFSETS))
+        return h.max(axis=2).mean(axis=1)
 
     def _steps_ahead(self, x, y, yaw) -> bool:
         """Whether moving to (x, y, yaw) puts a wheel across a step higher than MAX_STEP."""

@@ -75,6 +75,7 @@ def test_compose_file_validates():
 
 def test_compose_services_run_real_rca_commands():
     services = compose_services()
+    assert services["sim"]["profiles"] == ["sim"]
     assert services["zenohd"]["image"].startswith("eclipse/zenoh:")
     assert "7447:7447" in services["zenohd"]["ports"]
     for name, svc in services.items():
