@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(PY) -m bench.bus --quick --via-router
+	$(PY) -m services.cli demo
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("services.router.__main__", "run a Zenoh router for the stack (tcp/127.0.0.1:7447)"),
     "sim": ("services.sim.__main__", "the simulated wheelchair: camera, IMU, odometry, points"),
     "estimator": ("services.estimator.__main__", "vehicle state, vibration spectra and live PMI"),
+    "demo": ("services.demo", "run router, sim and estimator together and report ride comfort"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),
     "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),
     "echo": ("services.tools.echo", "print the messages on a key, decoded"),

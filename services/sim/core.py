@@ -45,6 +45,7 @@ MAX_LINEAR = 2.0         # m/s: commands beyond these are refused
 MAX_ANGULAR = 3.0        # rad/s
 TYRE_OFFSETS = (-0.02, 0.0, 0.02)   # m across each tyre: it rests on the highest point
 PATCH_OFFSETS = (-0.0075, 0.0075)   # m along the tyre: its contact patch averages
+SINK_DISTANCE = 0.3                 # m rolled over soft ground to sink (or rise) fully
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,7 @@ class SimCore:
         self._gyro_bias = self.rng.normal(0, chassis.gyro_bias, 3)
         x, y, yaw = scenario.start
         self.x, self.y, self.yaw = x, y, yaw
+        self._sunk = self.world.sinkage(*self._wheel_points(x, y, yaw, across=(0.0,)))
         self.v = self.w = 0.0
         self._a_fwd = 0.0
         contact = self._contact_heights(self.x, self.y, self.yaw)
@@ -160,7 +162,12 @@ class SimCore:
     def _contact_heights(self, x, y, yaw) -> np.ndarray:
         px, py = self._wheel_points(x, y, yaw, along=PATCH_OFFSETS)
         h = self.world.height(px, py).reshape(4, len(PATCH_OFFSETS), len(TYRE_OFFSETS))
-        return h.max(axis=2).mean(axis=1)
+        return h.max(axis=2).mean(axis=1) - self._sunk
+
+    def _sink(self, distance: float) -> None:
+        """Each wheel sinks into soft ground (or climbs out) over SINK_DISTANCE of rolling."""
+        target = self.world.sinkage(*self._wheel_points(self.x, self.y, self.yaw, across=(0.0,)))
+        self._sunk += (target - self._sunk) * min(1.0, distance / SINK_DISTANCE)
 
     def _steps_ahead(self, x, y, yaw) -> bool:
         """Whether moving to (x, y, yaw) puts a wheel across a step higher than MAX_STEP."""
@@ -219,6 +226,7 @@ class SimCore:
 
     def _vertical(self, dt: float) -> None:
         ch = self.ch
+        self._sink(abs(self.v) * dt)
         road = self._contact_heights(self.x, self.y, self.yaw)
         road_rate = (road - self._road) / dt
         self._road = road

@@ -86,7 +86,9 @@ class Terrain:
     # --- feel -----------------------------------------------------------------------------
 
     def roughness(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Height (m) of the surface texture at world points: random field + periodic part."""
+        """Height (m) of the surface texture at world points: random field + periodic part.
+
+        Sinkage is not in it: the vehicle applies it, gradually (``SimCore``)."""
         h = _bilinear_wrap(self.tile, x / TILE_RES, y / TILE_RES)
         if self.kind == "tactile":
             s = self.p.dome_spacing
@@ -98,7 +100,7 @@ class Terrain:
             h = h + self.p.dome_height * np.clip((base - r) / (base - top), 0.0, 1.0)
         elif self.kind == "pavers":
             h = h + self._paver_profile(x, y)
-        return h - self.sinkage
+        return h
 
     def _paver_profile(self, x, y):
         """Running-bond pavers 0.073 x 0.25 m: joints and per-stone unevenness, deeper when worn."""

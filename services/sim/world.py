@@ -28,6 +28,7 @@ class World:
             cv2.fillPoly(self.region_map, [np.round(poly).astype(np.int32)], int(i))
         self._bounds = [self._region_bounds(i) for i in range(len(params))]
         self._flat_elevation = np.array([t.p.elevation for t in self.terrains])
+        self._sinkage = np.array([t.sinkage for t in self.terrains])
         self._ramps = [i for i, t in enumerate(self.terrains) if t.p.elevation_to is not None]
         self.has_steps = bool(self._ramps) or bool(np.any(self._flat_elevation != 0))
         self.albedo = self._render_albedo()
@@ -83,6 +84,10 @@ class World:
             mask = idx == i
             out[mask] += self.terrains[i].roughness(x[mask], y[mask])
         return out
+
+    def sinkage(self, x, y) -> np.ndarray:
+        """How deep a wheel sinks at world points once it has rolled in (soft ground)."""
+        return self._sinkage[self.region_at(x, y)]
 
     def terrain_at(self, x: float, y: float) -> Terrain:
         return self.terrains[self.region_index(x, y)]
