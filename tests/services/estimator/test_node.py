@@ -86,3 +86,32 @@ def test_estimator_node_live_and_offline_agree(endpoint, tmp_path):
     offline = windows_from_states(states)
     assert [w.start_stamp for w in offline] == [s.start_stamp for s in live]
     assert max(np.abs(w.amplitudes - s.amplitudes).max() for w, s in zip(offline, live)) <= 1e-6
+
+
+def test_estimator_on_a_live_simulator(endpoint):
+    """sim -> estimator over the router: the three keys at their rates, in sensor time."""
+    rca = [sys.executable, "-m", "services.cli"]
+    procs = [subprocess.Popen(rca + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL)]
+    try:
+        with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
+            got = {"state": [], "state/spectrum": [], "comfort": []}
+            for name, sink in got.items():
+                bus.subscribe(name, sink.append)
+            procs.append(subprocess.Popen(rca + ["estimator", "--connect", endpoint]))
+            assert wait_until(lambda: "estimator" in bus.alive(0.5), 20)
+            procs.append(subprocess.Popen(rca + ["sim", "--scenario", "tour", "--speed", "3",
+                                                 "--connect", endpoint]))
+            assert wait_until(lambda: len(got["comfort"]) >= 8, 40)
+        stamps = np.array([s.header.stamp for s in got["state"]])
+        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
+        assert abs(rate - 200) < 2 and np.all(np.diff(stamps) == 5_000_000)
+        assert all(s.orientation_source == "odometry" for s in got["state"][50:])
+        spectra = got["state/spectrum"]
+        assert len(spectra) >= 4
+        assert {s.end_stamp - s.start_stamp for s in spectra} == {255 * 5_000_000}
+        comfort = [c.header.stamp for c in got["comfort"]]
+        assert set(np.diff(comfort)) == {500_000_000}
+    finally:
+        for p in reversed(procs):
+            p.send_signal(signal.SIGTERM)
+            assert p.wait(timeout=10) == 0
