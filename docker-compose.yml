@@ -29,6 +29,10 @@ services:
     <<: *rca-service
     command: ["estimator"]
 
+  recorder:
+    <<: *rca-service
+    command: ["recorder", "--out", "/app/sessions"]
+
   sim:
     <<: *rca-service
     command: ["sim", "--scenario", "scene1_curb_ramp"]

@@ -181,6 +181,11 @@ class Publisher(Generic[M]):
         self._zpub.put(payload)
         self._bus._count(self.name, msgs_out=1, bytes_out=len(payload), stamp=stamp or None)
 
+    @property
+    def matched(self) -> bool:
+        """Whether some subscriber is known to listen on this key."""
+        return self._zpub is not None and self._zpub.matching_status.matching
+
     def undeclare(self) -> None:
         if self._zpub is not None:
             self._zpub.undeclare()

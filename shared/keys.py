@@ -115,3 +115,17 @@ class Keys:
         if not key.startswith(self.prefix + "/"):
             raise KeyError(f"{key!r} is not a key of vehicle {self.vehicle!r}")
         return key[len(self.prefix) + 1:]
+
+
+def matches(pattern: str, name: str) -> bool:
+    """Zenoh key-expression matching of a name: ``*`` is one chunk, ``**`` any number."""
+    pat, parts = pattern.split("/"), name.split("/")
+
+    def go(i: int, j: int) -> bool:
+        if i == len(pat):
+            return j == len(parts)
+        if pat[i] == "**":
+            return any(go(i + 1, k) for k in range(j, len(parts) + 1))
+        return j < len(parts) and (pat[i] == "*" or pat[i] == parts[j]) and go(i + 1, j + 1)
+
+    return go(0, 0)

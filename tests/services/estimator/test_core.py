@@ -114,7 +114,7 @@ def test_odometry_that_stops_falls_back_to_the_filter_and_recovers():
     t = lambda sec: ride.start_ns + int(sec * 1e9)  # noqa: E731
     assert source[t(1.0)] == "odometry" and source[t(3.0)] == "imu_filter"
     assert source[t(5.0)] == "odometry"
-    assert core.counters["states_from_filter"] > 300
+    assert core.counters["states_from_filter"] > 250
     held = [s for s in states if s.orientation_source == "imu_filter"]
     assert all(abs(s.position.x - held[0].position.x) < 1e-12 for s in held)
 

@@ -1,0 +1,23 @@
+"""The ``[recorder]`` config section."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from shared.config import Section
+
+
+class RecorderSettings(Section):
+    include: list[str] = Field(default_factory=lambda: ["**"],
+                               description="key expressions under rca/<v>/ to record")
+    exclude: list[str] = Field(default_factory=list, description="...and to leave out")
+    out_dir: str = "sessions"
+    autostart: bool = False
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    flush_interval_s: float = Field(default=0.5, gt=0, le=10, description=(
+        "a chunk is closed and flushed at least this often: what a crash can lose"))
+    queue_mb: float = Field(default=256, gt=0, description="bytes waiting for the disk")
+    split_size_mb: float = Field(default=2048, gt=0)
+    split_duration_s: float = Field(default=0, ge=0, description="0: no split by duration")

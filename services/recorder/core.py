@@ -1,0 +1,147 @@
+"""The recorder core: what to record, where, when to flush and split; the session's metadata.
+
+No Zenoh and no threads: the node feeds it from its writer thread.  Time for
+flushing and splitting is the receive time the node passes in.  A failing disk
+(full, unwritable, gone) never raises out of it: recording stops, ``error``
+says why, and the service keeps answering.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from services.recorder.config import RecorderSettings
+from services.recorder.mcapio import SessionWriter
+from shared.keys import matches
+
+
+class RecorderCore:
+    def __init__(self, settings: RecorderSettings, vehicle: str, out_dir: str | None = None):
+        self.s = settings
+        self.vehicle = vehicle
+        self.out_dir = Path(out_dir or settings.out_dir)
+        self.prefix = f"rca/{vehicle}/"
+        self.writer: SessionWriter | None = None
+        self.files: list[Path] = []
+        self.session_meta: dict[str, str] = {}
+        self.error: str | None = None
+        self.messages = 0
+        self.bytes_written = 0
+        self.invalid = 0
+        self._last_flush = 0
+        self._session = ""
+        self._part = 0
+
+    # --- what ---------------------------------------------------------------------------
+
+    def wanted(self, key: str) -> bool:
+        if not key.startswith(self.prefix):
+            return False
+        name = key[len(self.prefix):]
+        return (any(matches(p, name) for p in self.s.include)
+                and not any(matches(p, name) for p in self.s.exclude))
+
+    # --- control --------------------------------------------------------------------------
+
+    @property
+    def recording(self) -> bool:
+        return self.writer is not None
+
+    def start(self, metadata: dict[str, str], now_ns: int | None = None) -> Path | None:
+        """Open a new session; returns its first file, or None (``error`` says why)."""
+        if self.writer is not None:
+            return self.writer.path
+        now_ns = time.time_ns() if now_ns is None else now_ns
+        stamp = time.strftime("%Y-%m-%dT%H-%M-%SZ", time.gmtime(now_ns / 1e9))
+        self._session, self._part = f"{stamp}_{self.vehicle}", 0
+        self.session_meta = dict(metadata)
+        self.files = []
+        self.messages = self.bytes_written = self.invalid = 0
+        self.error = None
+        return self._open(now_ns)
+
+    def _open(self, now_ns: int) -> Path | None:
+        path = self.out_dir / f"{self._session}_{self._part:03d}.mcap"
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.writer = SessionWriter(path, self.vehicle, self.s.compression)
+            self.writer.metadata("rca.session", {**self.session_meta, "part": self._part})
+        except OSError as exc:
+            self._fail(f"cannot write {path}: {exc.strerror or exc}")
+            return None
+        self.files.append(path)
+        self._last_flush = now_ns
+        return path
+
+    def stop(self, drops: dict[str, int] | None = None) -> list[Path]:
+        """Close the session's file with its drop counts, summary and index."""
+        if self.writer is not None:
+            try:
+                self.writer.metadata("rca.drops", {k: v for k, v in (drops or {}).items()})
+                self.writer.metadata("rca.invalid", {"count": self.invalid})
+                self.bytes_written += self.writer.bytes
+                self.writer.close()
+            except OSError as exc:
+                self._fail(f"cannot finish {self.writer.path}: {exc.strerror or exc}")
+            self.writer = None
+        return list(self.files)
+
+    def _fail(self, why: str) -> None:
+        self.error = why
+        if self.writer is not None:
+            try:
+                self.writer.close()
+            except Exception:
+                pass
+        self.writer = None
+
+    # --- data -----------------------------------------------------------------------------
+
+    def record(self, key: str, payload: bytes, log_time: int) -> None:
+        w = self.writer
+        if w is None:
+            return
+        try:
+            if not w.add(key, payload, log_time):
+                self.invalid += 1
+            self.messages += 1
+            self.tick(log_time)
+        except OSError as exc:
+            self._fail(f"writing {w.path} failed: {exc.strerror or exc}")
+
+    def tick(self, now_ns: int) -> None:
+        """Flush a chunk every ``flush_interval_s``; split by size or duration."""
+        w = self.writer
+        if w is None:
+            return
+        try:
+            if now_ns - self._last_flush >= self.s.flush_interval_s * 1e9:
+                w.flush()
+                self._last_flush = now_ns
+            too_big = w.bytes >= self.s.split_size_mb * 1e6
+            too_long = (self.s.split_duration_s > 0 and w.first_log_time is not None
+                        and now_ns - w.first_log_time >= self.s.split_duration_s * 1e9)
+            if too_big or too_long:
+                self.bytes_written += w.bytes
+                w.close()
+                self.writer = None
+                self._part += 1
+                self._open(now_ns)
+        except OSError as exc:
+            self._fail(f"writing {w.path} failed: {exc.strerror or exc}")
+
+    @property
+    def current_bytes(self) -> int:
+        return self.bytes_written + (self.writer.bytes if self.writer else 0)
+
+
+def session_metadata(vehicle: str, config: dict, models: dict[str, str]) -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        ver = version("rca-nav")
+    except PackageNotFoundError:
+        ver = "unknown"
+    return {"vehicle": vehicle, "version": ver, "config": json.dumps(config),
+            "models": json.dumps(models)}

@@ -1,0 +1,205 @@
+"""MCAP files of the stack: writing sessions, reading them back (also crashed ones), recovery.
+
+Each key is one channel (topic = the full key, message encoding ``msgpack``)
+with the JSON Schema of its message model.  A payload that fails to decode is
+still recorded, byte for byte, on a flagged channel of the same topic (channel
+metadata ``rca.invalid = true``, no schema).  ``log_time`` is the receive time
+(wall clock, ns), ``publish_time`` the header stamp (sensor time).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.reader import NonSeekingReader
+from mcap.writer import CompressionType, Writer
+
+from shared.codec import DecodeError, decode
+from shared.keys import Keys, topic
+
+COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+               "none": CompressionType.NONE}
+LIBRARY = "rca-recorder"
+
+
+@dataclass
+class Recorded:
+    topic: str
+    log_time: int
+    publish_time: int
+    data: bytes
+    schema: str          # schema name, "" for flagged data
+    valid: bool
+    channel_metadata: dict
+
+
+class SessionWriter:
+    """One MCAP file being written; ``add`` checks the payload against its key's model."""
+
+    def __init__(self, path: Path, vehicle: str, compression: str = "zstd",
+                 chunk_size: int = 8 << 20):
+        self.path = Path(path)
+        self.keys = Keys(vehicle)
+        self._file = open(self.path, "xb")
+        self.writer = Writer(self._file, chunk_size=chunk_size,
+                             compression=COMPRESSION[compression])
+        self.writer.start(profile="", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, bool], int] = {}
+        self.messages = 0
+        self.invalid = 0
+        self.first_log_time: int | None = None
+        self.counts: dict[str, int] = {}
+
+    @property
+    def bytes(self) -> int:
+        return self._file.tell()
+
+    def _channel(self, key: str, valid: bool, model) -> int:
+        cid = self._channels.get((key, valid))
+        if cid is None:
+            if valid:
+                name = f"rca.{model.__name__}"
+                sid = self._schemas.get(name)
+                if sid is None:
+                    sid = self._schemas[name] = self.writer.register_schema(
+                        name, "jsonschema", json.dumps(model.model_json_schema()).encode())
+                cid = self.writer.register_channel(key, "msgpack", sid)
+            else:
+                cid = self.writer.register_channel(key, "msgpack", 0,
+                                                   metadata={"rca.invalid": "true"})
+            self._channels[(key, valid)] = cid
+        return cid
+
+    def add(self, key: str, payload: bytes, log_time: int) -> bool:
+        """Record one payload; returns whether it decoded (it is written either way)."""
+        model, stamp, valid = None, log_time, False
+        try:
+            name = self.keys.name_of(key)
+            model = topic(name).model
+            if model is not None:
+                stamp = decode(model, payload, key).header.stamp
+                valid = True
+        except (KeyError, DecodeError):
+            pass
+        self.writer.add_message(self._channel(key, valid, model), log_time=log_time,
+                                data=payload, publish_time=stamp)
+        self.messages += 1
+        self.invalid += not valid
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if self.first_log_time is None:
+            self.first_log_time = log_time
+        return valid
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.writer.add_metadata(name, {k: str(v) for k, v in data.items()})
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push it to the OS: a crash keeps it."""
+        self.writer.flush()
+
+    def close(self) -> None:
+        try:
+            self.writer.finish()
+        finally:
+            self._file.close()
+
+
+def read(paths: Iterable[str | os.PathLike]) -> Iterator[Recorded]:
+    """Messages of one or more files in file order; a crashed file ends at its damage."""
+    for path in paths:
+        with open(path, "rb") as f:
+            reader = NonSeekingReader(f, validate_crcs=True)
+            try:
+                for schema, channel, message in reader.iter_messages(log_time_order=False):
+                    yield Recorded(channel.topic, message.log_time, message.publish_time,
+                                   message.data, schema.name if schema else "",
+                                   channel.metadata.get("rca.invalid") != "true",
+                                   dict(channel.metadata))
+            except Exception:  # truncated or damaged tail: what came before stands
+                return
+
+
+def read_metadata(path) -> tuple[dict[str, dict[str, str]], bool]:
+    """The metadata records of a file, and whether the file ended cleanly (has a footer)."""
+    from mcap.records import Footer, Metadata
+    from mcap.stream_reader import StreamReader
+
+    out: dict[str, dict[str, str]] = {}
+    complete = False
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Metadata):
+                    out[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    complete = True
+        except Exception:
+            pass
+    return out, complete
+
+
+def recover(src, dst, vehicle: str) -> tuple[int, bool]:
+    """Rewrite a (crashed) file with a summary and an index; returns (messages, was complete)."""
+    metadata, complete = read_metadata(src)
+    out = SessionWriter(Path(dst), vehicle)
+    try:
+        for msg in read([src]):
+            out.add(msg.topic, msg.data, msg.log_time)
+        for name, data in metadata.items():
+            out.metadata(name, data)
+        out.metadata("rca.recovered", {"from": str(src), "was_complete": str(complete).lower()})
+    finally:
+        out.close()
+    return out.messages, complete
+
+
+@dataclass
+class ChannelInfo:
+    count: int = 0
+    invalid: int = 0
+    first: int | None = None
+    last: int | None = None
+    schema: str = ""
+    bytes: int = 0
+
+    def rate(self) -> float:
+        """From the header stamps of the valid messages."""
+        valid = self.count - self.invalid
+        if valid < 2 or not self.last or self.last == self.first:
+            return 0.0
+        return (valid - 1) / ((self.last - self.first) * 1e-9)
+
+
+@dataclass
+class FileInfo:
+    channels: dict[str, ChannelInfo] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    complete: bool = True
+    start: int | None = None
+    end: int | None = None
+
+
+def info(paths) -> FileInfo:
+    out = FileInfo()
+    for path in paths:
+        meta, complete = read_metadata(path)
+        out.metadata.update(meta)
+        out.complete &= complete
+    for msg in read(paths):
+        c = out.channels.setdefault(msg.topic, ChannelInfo())
+        c.count += 1
+        c.bytes += len(msg.data)
+        if msg.valid:
+            c.schema = msg.schema
+            c.first = msg.publish_time if c.first is None else min(c.first, msg.publish_time)
+            c.last = msg.publish_time if c.last is None else max(c.last, msg.publish_time)
+        else:
+            c.invalid += 1
+        out.start = msg.log_time if out.start is None else min(out.start, msg.log_time)
+        out.end = msg.log_time if out.end is None else max(out.end, msg.log_time)
+    return out

@@ -1,0 +1,143 @@
+"""The recorder node: every key of the vehicle into MCAP, behind a bounded queue.
+
+The dispatcher thread only filters and queues (constant time); a writer thread
+owns the file.  When the disk cannot keep up the queue fills, and new messages
+are dropped and counted per key: in the stats, in status replies and in the
+file's metadata at close.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+
+from services.recorder.config import RecorderSettings
+from services.recorder.core import RecorderCore, session_metadata
+from shared import messages as m
+from shared.bus import Bus, RateLimitedLog, RequestError
+from shared.config import VehicleConfig
+
+log = logging.getLogger("rca.recorder")
+
+
+class RecorderNode:
+    def __init__(self, bus: Bus, cfg: VehicleConfig, out_dir: str | None = None):
+        self.bus, self.cfg = bus, cfg
+        self.settings = cfg.section("recorder", RecorderSettings)
+        self.core = RecorderCore(self.settings, cfg.vehicle_id, out_dir)
+        self._lock = threading.Lock()            # the core: writer thread and control requests
+        self._cond = threading.Condition()
+        self._queue: deque[tuple[str, bytes, int]] = deque()
+        self._queued_bytes = 0
+        self._max_bytes = int(self.settings.queue_mb * 1e6)
+        self.drops: dict[str, int] = {}
+        self._stop = False
+        self._errors = RateLimitedLog(log)
+        self._thread = threading.Thread(target=self._write_loop, name="rca-recorder-writer",
+                                        daemon=True)
+        self._thread.start()
+        bus.add_counters(self._counters)
+        bus.queryable("recorder/control", self._control)
+        bus.subscribe_raw(bus.keys.all, self._on_sample)
+        if self.settings.autostart:
+            self._start()
+
+    # --- dispatcher thread ------------------------------------------------------------------
+
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        if not self.core.recording or not self.core.wanted(key):
+            return
+        with self._cond:
+            if self._queued_bytes + len(payload) > self._max_bytes:
+                name = key[len(self.core.prefix):]
+                self.drops[name] = self.drops.get(name, 0) + 1
+                return
+            self._queue.append((key, payload, time.time_ns()))   # log_time: receive time
+            self._queued_bytes += len(payload)
+            self._cond.notify()
+
+    def _control(self, req: m.RecorderRequest) -> m.RecorderReply:
+        if req.op == "start":
+            self._start()
+        elif req.op == "stop":
+            self._stop_session()
+        return self._status(req.header)
+
+    # --- the session ----------------------------------------------------------------------
+
+    def _start(self) -> None:
+        if self.core.recording:
+            return
+        models: dict[str, str] = {}
+        try:   # the terrain service says which models it serves
+            reply = self.bus.request("terrain/backend", m.BackendRequest(
+                header=m.Header(stamp=0)), timeout=0.5)
+            models = dict(reply.model_ids)
+        except RequestError:
+            pass
+        meta = session_metadata(self.cfg.vehicle_id, self.cfg.model_dump(mode="json"), models)
+        with self._lock:
+            path = self.core.start(meta)
+            self.drops = {}
+        if path is None:
+            log.error("recorder: %s", self.core.error)
+            raise RuntimeError(self.core.error)
+        log.info("recording to %s", path)
+
+    def _stop_session(self) -> None:
+        self._drain()
+        with self._lock:
+            files = self.core.stop(dict(self.drops))
+        if files:
+            log.info("recorded %d messages to %s", self.core.messages,
+                     ", ".join(map(str, files)))
+
+    def _status(self, header: m.Header) -> m.RecorderReply:
+        with self._lock:
+            core = self.core
+            path = str(core.files[-1]) if core.files else None
+            reply = m.RecorderReply(header=header, recording=core.recording, path=path,
+                                    messages=core.messages, bytes=core.current_bytes,
+                                    drops=dict(self.drops))
+        if core.error and not core.recording:
+            raise RuntimeError(f"not recording: {core.error}")
+        return reply
+
+    def _counters(self) -> dict[str, int]:
+        return {"recording": int(self.core.recording), "recorded": self.core.messages,
+                "invalid": self.core.invalid, "dropped": sum(self.drops.values()),
+                "queued_bytes": self._queued_bytes}
+
+    # --- writer thread --------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        period = self.settings.flush_interval_s / 2
+        while True:
+            with self._cond:
+                if not self._queue and not self._stop:
+                    self._cond.wait(period)
+                if self._stop and not self._queue:
+                    return
+                batch = list(self._queue)
+                self._queue.clear()
+                self._queued_bytes = 0
+            with self._lock:
+                for key, payload, log_time in batch:
+                    self.core.record(key, payload, log_time)
+                self.core.tick(time.time_ns())
+                if self.core.error:
+                    self._errors.warning("disk", f"recorder: {self.core.error}")
+
+    def _drain(self, timeout: float = 5.0) -> None:
+        deadline = time.monotonic() + timeout
+        while self._queue and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._stop_session()
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout=5.0)

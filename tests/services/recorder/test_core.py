@@ -1,0 +1,115 @@
+"""The recorder core and its MCAP files, without a bus: channels, flags, crashes, disks."""
+
+from __future__ import annotations
+
+import errno
+
+import msgpack
+import pytest
+from mcap.reader import make_reader
+
+from services.recorder.config import RecorderSettings
+from services.recorder.core import RecorderCore
+from services.recorder.mcapio import info, read, read_metadata, recover
+from shared import messages as m
+from shared.codec import encode
+
+KEY = "rca/wheelchair/sensors/imu"
+
+
+def imu(i: int) -> bytes:
+    return encode(m.Imu(header=m.Header(stamp=10 ** 9 + i * 5_000_000, seq=i),
+                        angular_velocity=m.Vector3(), linear_acceleration=m.Vector3(z=9.8)))
+
+
+def test_filters_follow_key_expressions():
+    core = RecorderCore(RecorderSettings(include=["sensors/**", "odom"],
+                                         exclude=["sensors/camera/*"]), "wheelchair", "/tmp")
+    assert core.wanted(KEY) and core.wanted("rca/wheelchair/odom")
+    assert not core.wanted("rca/wheelchair/sensors/camera/image")
+    assert not core.wanted("rca/wheelchair/state") and not core.wanted("rca/other/odom")
+
+
+def test_a_session_file_has_schemas_exact_bytes_and_flags_garbage(tmp_path):
+    core = RecorderCore(RecorderSettings(), "wheelchair", str(tmp_path))
+    path = core.start({"vehicle": "wheelchair"}, now_ns=0)
+    payloads = [imu(i) for i in range(100)]
+    for i, p in enumerate(payloads):
+        core.record(KEY, p, log_time=i * 1000)
+    core.record(KEY, b"\x00garbage", log_time=200_000)
+    core.record("rca/wheelchair/not/a/key", msgpack.packb({"a": 1}), log_time=200_001)
+    core.stop({"sensors/imu": 3})
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {s.name: s.encoding for s in summary.schemas.values()}
+        assert schemas == {"rca.Imu": "jsonschema"}
+        got = [(c.topic, c.metadata, msg) for _, c, msg in reader.iter_messages()]
+    valid = [msg for t, meta, msg in got if t == KEY and not meta]
+    assert [msg.data for msg in valid] == payloads                  # byte-identical
+    assert valid[7].publish_time == 10 ** 9 + 7 * 5_000_000         # the header stamp
+    assert valid[7].log_time == 7000                                # the receive time
+    flagged = [(t, msg.data) for t, meta, msg in got if meta.get("rca.invalid") == "true"]
+    assert flagged == [(KEY, b"\x00garbage"), ("rca/wheelchair/not/a/key",
+                                               msgpack.packb({"a": 1}))]
+    meta, complete = read_metadata(path)
+    assert complete and meta["rca.drops"] == {"sensors/imu": "3"}
+    assert meta["rca.invalid"] == {"count": "2"} and meta["rca.session"]["vehicle"] == "wheelchair"
+    i = info([path])
+    assert i.channels[KEY].count == 101 and i.channels[KEY].invalid == 1
+    assert i.channels[KEY].rate() == pytest.approx(200.0)
+
+
+def test_flush_interval_bounds_what_a_crash_loses(tmp_path):
+    core = RecorderCore(RecorderSettings(flush_interval_s=0.5), "wheelchair", str(tmp_path))
+    path = core.start({}, now_ns=0)
+    for i in range(400):                                   # 2 s of IMU at 200 Hz
+        core.record(KEY, imu(i), log_time=i * 5_000_000)
+    # the process dies here: nothing is finished, the OS has what was flushed
+    data = path.read_bytes()
+    crashed = tmp_path / "crashed.mcap"
+    crashed.write_bytes(data)
+    kept = list(read([crashed]))
+    assert 400 - len(kept) <= 100                          # at most 0.5 s lost
+    assert [r.data for r in kept] == [imu(i) for i in range(len(kept))]
+    with open(crashed, "rb") as f, pytest.raises(Exception):
+        make_reader(f).get_summary()                       # no index: the seeking reader fails
+    n, complete = recover(crashed, tmp_path / "fixed.mcap", "wheelchair")
+    assert n == len(kept) and not complete
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == n
+        assert [msg.data for _, _, msg in reader.iter_messages()][:3] == [imu(i) for i in range(3)]
+
+
+def test_split_by_size(tmp_path):
+    core = RecorderCore(RecorderSettings(split_size_mb=0.05, flush_interval_s=0.01), "wheelchair",
+                        str(tmp_path))
+    core.start({}, now_ns=0)
+    for i in range(2000):
+        core.record(KEY, imu(i), log_time=i * 5_000_000)
+    files = core.stop()
+    assert len(files) > 2
+    assert [r.data for r in read(files)] == [imu(i) for i in range(2000)]
+
+
+def test_an_unwritable_directory_is_reported(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    core = RecorderCore(RecorderSettings(), "wheelchair", str(blocker / "sessions"))
+    assert core.start({}) is None and not core.recording
+    assert "cannot write" in core.error and "Not a directory" in core.error
+
+
+def test_a_full_disk_is_reported_and_recording_stops(tmp_path):
+    core = RecorderCore(RecorderSettings(flush_interval_s=0.01), "wheelchair", str(tmp_path))
+    core.start({}, now_ns=0)
+    core.record(KEY, imu(0), log_time=0)
+
+    def full(_data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    core.writer._file.write = full
+    for i in range(1, 50):
+        core.record(KEY, imu(i), log_time=i * 5_000_000)       # must not raise
+    assert not core.recording and "No space left on device" in core.error

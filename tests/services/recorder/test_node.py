@@ -1,0 +1,175 @@
+"""`rca recorder` over real Zenoh with a live simulator: round trip, kill -9, SIGTERM,
+Foxglove export, and a replay through the estimator that gives the live spectra."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from services.recorder.mcapio import read, read_metadata
+from services.tools.export import export_foxglove
+from shared import messages as m
+from shared.bus import Bus
+from shared.codec import decode
+from tests.conftest import loopback_config, wait_until
+
+RCA = [sys.executable, "-m", "services.cli"]
+SIM_KEYS = ("sensors/imu", "odom", "sensors/points", "sensors/camera/image", "sim/ground_truth")
+
+
+class Stack:
+    """Processes on one router; every one is stopped (and checked) at the end."""
+
+    def __init__(self, endpoint: str):
+        self.endpoint = endpoint
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.start("router", "router", "--listen", endpoint)
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        extra = [] if args[0] == "router" else ["--connect", self.endpoint]
+        self.procs[name] = subprocess.Popen(RCA + list(args) + extra + ["--log-level", "WARNING"],
+                                            stderr=subprocess.PIPE, text=True)
+        return self.procs[name]
+
+    def stop(self, name: str, sig=signal.SIGTERM) -> int:
+        p = self.procs.pop(name)
+        p.send_signal(sig)
+        return p.wait(timeout=15)
+
+    def close(self) -> None:
+        for name in list(self.procs)[::-1]:
+            if self.procs[name].poll() is None:
+                self.stop(name)
+
+
+def bus_for(endpoint: str, vehicle: str = "wheelchair") -> Bus:
+    return Bus(loopback_config(connect=endpoint, mode="client", vehicle=vehicle), "tester",
+               stats=False)
+
+
+def test_round_trip_garbage_sigterm_and_foxglove(endpoint, tmp_path):
+    stack = Stack(endpoint)
+    try:
+        with bus_for(endpoint) as bus:
+            seen: dict[str, list[bytes]] = {k: [] for k in SIM_KEYS}
+            prefix = bus.keys.prefix + "/"
+            bus.subscribe_raw(bus.keys.all, lambda key, payload: seen[key[len(prefix):]].append(
+                payload) if key[len(prefix):] in seen else None)
+            stack.start("recorder", "recorder", "--out", str(tmp_path))
+            assert wait_until(lambda: "recorder" in bus.alive(0.5), 20)
+            out = subprocess.run(RCA + ["record", "start", "--connect", endpoint],
+                                 capture_output=True, text=True, timeout=30)
+            assert out.returncode == 0 and "recording" in out.stdout, out
+            stack.start("sim", "sim", "--scenario", "tour", "--speed", "3")
+            assert wait_until(lambda: len(seen["sensors/camera/image"]) >= 50, 60)  # 10 s
+            bus.session.put(bus.keys["sensors/imu"], b"\x00 not msgpack")
+            time.sleep(0.3)
+            status = bus.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0)))
+            assert status.recording and status.messages > 2000 and not status.drops
+            stack.stop("sim")
+            time.sleep(0.5)
+            assert stack.stop("recorder") == 0
+    finally:
+        stack.close()
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) == 1
+    meta, complete = read_metadata(files[0])
+    assert complete and meta["rca.drops"] == {} and meta["rca.invalid"] == {"count": "1"}
+    with open(files[0], "rb") as f:                    # SIGTERM left the summary and the index
+        assert make_reader(f).get_summary().statistics.message_count > 2000
+    recorded: dict[str, list[bytes]] = {k: [] for k in SIM_KEYS}
+    flagged = []
+    for rec in read(files):
+        name = rec.topic.split("/", 2)[2]
+        if not rec.valid:
+            flagged.append(rec.data)
+        elif name in recorded:
+            recorded[name].append(rec.data)
+    assert flagged == [b"\x00 not msgpack"]
+    for name in SIM_KEYS:
+        ours, theirs = recorded[name], [p for p in seen[name] if p != b"\x00 not msgpack"]
+        seqs = [decode(m.Imu if name == "sensors/imu" else m.Stamped, p).header.seq
+                for p in ours]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), name      # nothing missing
+        assert seqs[0] == 0                                   # recording began before the sim
+        assert ours == theirs[:len(ours)], name               # byte-identical
+    fox = tmp_path / "foxglove.mcap"
+    assert export_foxglove([str(files[0])], str(fox)) > 2000
+    with open(fox, "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert schemas["rca/wheelchair/sensors/camera/image"] == "foxglove.RawImage"
+    assert schemas["rca/wheelchair/odom/pose"] == "foxglove.PoseInFrame"
+    assert schemas["/tf"] == "foxglove.FrameTransform"
+    assert schemas["rca/wheelchair/sensors/imu"] == "rca.Imu"
+
+
+def test_kill_9_leaves_a_readable_file_with_bounded_loss(endpoint, tmp_path):
+    stack = Stack(endpoint)
+    try:
+        with bus_for(endpoint) as bus:
+            stack.start("recorder", "recorder", "--out", str(tmp_path), "--autostart")
+            assert wait_until(lambda: "recorder" in bus.alive(0.5), 20)
+            stack.start("sim", "sim", "--scenario", "tour", "--speed", "2", "--jpeg", "80")
+            assert wait_until(lambda: bus.request("recorder/control", m.RecorderRequest(
+                header=m.Header(stamp=0))).messages > 3000, 60)
+            killed_at = time.time_ns()
+            stack.stop("recorder", signal.SIGKILL)
+    finally:
+        stack.close()
+    path = next(tmp_path.glob("*.mcap"))
+    _, complete = read_metadata(path)
+    assert not complete
+    kept = list(read([path]))
+    assert len(kept) > 2000
+    assert killed_at - kept[-1].log_time < 1.0e9        # at most 1 s lost (flush every 0.5 s)
+    out = subprocess.run(RCA + ["record", "recover", str(path)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0 and "from a crashed file" in out.stdout
+    fixed = Path(str(path.with_suffix("")) + ".recovered.mcap")
+    with open(fixed, "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == len(kept)
+    info = subprocess.run(RCA + ["record", "info", str(path)], capture_output=True, text=True)
+    assert "INCOMPLETE" in info.stdout and "rca/wheelchair/sensors/imu" in info.stdout
+
+
+def test_replay_through_the_estimator_gives_the_live_spectra(endpoint, tmp_path):
+    stack = Stack(endpoint)
+    try:
+        with bus_for(endpoint) as bus:
+            stack.start("recorder", "recorder", "--out", str(tmp_path), "--autostart")
+            stack.start("estimator", "estimator")
+            assert wait_until(lambda: {"recorder", "estimator"} <= set(bus.alive(0.5)), 20)
+            sim = stack.start("sim", "sim", "--scenario", "tour", "--speed", "3",
+                              "--duration", "8")
+            assert sim.wait(timeout=60) == 0            # the sim stops by itself after 8 s
+            stack.procs.pop("sim")
+            time.sleep(0.8)
+            assert stack.stop("recorder") == 0
+        path = str(next(tmp_path.glob("*.mcap")))
+        live = [decode(m.Spectrum, r.data) for r in read([path])
+                if r.valid and r.topic.endswith("/state/spectrum")]
+        assert len(live) >= 10
+        # a second estimator on another vehicle id hears the recording
+        with bus_for(endpoint, vehicle="replayed") as bus:
+            again = []
+            bus.subscribe("state/spectrum", again.append)
+            stack.start("estimator2", "estimator", "--vehicle", "replayed")
+            assert wait_until(lambda: "estimator" in bus.alive(0.5), 20)
+            out = subprocess.run(RCA + ["replay", path, "--rate", "2", "--topics",
+                                        "sensors/imu", "odom", "--vehicle", "replayed",
+                                        "--connect", endpoint],
+                                 capture_output=True, text=True, timeout=120)
+            assert out.returncode == 0, out.stderr
+            assert wait_until(lambda: len(again) >= len(live), 30)
+    finally:
+        stack.close()
+    assert [s.start_stamp for s in again[:len(live)]] == [s.start_stamp for s in live]
+    worst = max(np.abs(a.amplitudes - b.amplitudes).max() for a, b in zip(again, live))
+    assert worst <= 1e-6
