@@ -18,7 +18,7 @@ class Weights(Section):
 class EstimatorSettings(Section):
     window: int = Field(default=WINDOW, ge=16, description="samples per spectrum window")
     stride: int = Field(default=STRIDE, ge=1)
-    odom_timeout_s: float = Field(default=0.25, gt=0, description=(
+    odom_timeout_s: float = Field(default=0.5, gt=0, description=(
         "how long (sensor time) an IMU sample waits for odometry covering its stamp before "
         "the state falls back to the IMU orientation filter; also the skew between the IMU "
         "and odometry streams that the bus may introduce (Zenoh does not keep the order "

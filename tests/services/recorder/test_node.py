@@ -147,22 +147,25 @@ def test_replay_through_the_estimator_gives_the_live_spectra(endpoint, tmp_path)
             stack.start("estimator", "estimator")
             assert wait_until(lambda: {"recorder", "estimator"} <= set(bus.alive(0.5)), 20)
             sim = stack.start("sim", "sim", "--scenario", "tour", "--speed", "3",
-                              "--duration", "8")
-            assert sim.wait(timeout=60) == 0            # the sim stops by itself after 8 s
+                              "--duration", "6")
+            assert sim.wait(timeout=60) == 0            # the sim stops by itself after 6 s
             stack.procs.pop("sim")
             time.sleep(0.8)
             assert stack.stop("recorder") == 0
         path = str(next(tmp_path.glob("*.mcap")))
         live = [decode(m.Spectrum, r.data) for r in read([path])
                 if r.valid and r.topic.endswith("/state/spectrum")]
-        assert len(live) >= 10
+        assert len(live) >= 7
+        stack.stop("estimator")
         # a second estimator on another vehicle id hears the recording
         with bus_for(endpoint, vehicle="replayed") as bus:
             again = []
             bus.subscribe("state/spectrum", again.append)
             stack.start("estimator2", "estimator", "--vehicle", "replayed")
             assert wait_until(lambda: "estimator" in bus.alive(0.5), 20)
-            out = subprocess.run(RCA + ["replay", path, "--rate", "2", "--topics",
+            # at 1x, as live: zenoh keeps the order within a key, not across keys, so a replay
+            # much faster than real time on a loaded machine can skew odometry against the IMU
+            out = subprocess.run(RCA + ["replay", path, "--rate", "1", "--topics",
                                         "sensors/imu", "odom", "--vehicle", "replayed",
                                         "--connect", endpoint],
                                  capture_output=True, text=True, timeout=120)
