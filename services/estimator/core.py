@@ -71,6 +71,7 @@ class EstimatorCore:
         self._odom: deque[tuple[int, tuple, tuple, bool]] = deque(maxlen=200)
         self._pending: deque[m.Imu] = deque()
         self._last_imu_stamp = -1
+        self._first_imu_stamp: int | None = None
         self._last_processed = -1
         self._bias = np.zeros(3)
         self._still_gyro = np.zeros((STILL_SAMPLES, 3))
@@ -108,6 +109,8 @@ class EstimatorCore:
             self.counters["imu_out_of_order"] += 1
             return []
         self._last_imu_stamp = msg.header.stamp
+        if self._first_imu_stamp is None:
+            self._first_imu_stamp = msg.header.stamp
         self._update_bias(np.array([w.x, w.y, w.z]), np.array([f.x, f.y, f.z]))
         self._pending.append(msg)
         return self._flush()
@@ -133,12 +136,15 @@ class EstimatorCore:
         out: list[m.Message] = []
         timeout_ns = int(self.s.odom_timeout_s * 1e9)
         newest_odom = self._odom[-1][0] if self._odom else None
-        # odometry is live while its newest stamp is within the timeout of the newest IMU
-        live = newest_odom is not None and self._last_imu_stamp - newest_odom < timeout_ns
+        # odometry is live while its newest stamp is within the timeout of the newest IMU;
+        # before any has come, the first IMU samples wait as long for it, so the start does
+        # not depend on which of the two streams the bus happens to deliver first
+        since = newest_odom if newest_odom is not None else self._first_imu_stamp
+        live = self._last_imu_stamp - since < timeout_ns
         while self._pending:
             imu = self._pending[0]
             pose = self._odom_pose(imu.header.stamp)
-            if pose is None and live and newest_odom < imu.header.stamp:
+            if pose is None and live and (newest_odom is None or newest_odom < imu.header.stamp):
                 break          # odometry for this stamp is still to come
             self._pending.popleft()
             out += self._process(imu, pose)

@@ -10,6 +10,7 @@ from services.estimator.core import EstimatorCore
 from services.estimator.synthetic import Ride
 from shared import geometry
 from shared import messages as m
+from shared.codec import encode
 from shared.config import ConfigError, load_config
 from shared.spectra import frequencies, windows_from_states
 
@@ -169,3 +170,23 @@ def test_yaw_follows_odometry_slerp():
     for s in states[::13]:
         t = (s.header.stamp - ride.start_ns) * 1e-9
         assert geometry.yaw_of(s.orientation.as_array()) == pytest.approx(0.5 * t, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_order_of_imu_against_odometry_does_not_change_the_result(seed):
+    """The bus keeps the order within a key, not across keys: any skew within the odometry
+    timeout, either way, gives the same states and spectra as stamp order."""
+    msgs = Ride(seconds=4.0, accel_noise=0.05, gyro_noise=0.005).messages()
+    rng = np.random.default_rng(seed)
+    keyed, last_odom = [], -1e9
+    for i, msg in enumerate(msgs):   # odometry up to 0.3 s late or 0.1 s early, in its own order
+        at = float(i)
+        if isinstance(msg, m.Odometry):
+            at = last_odom = max(last_odom + 1e-3, i + rng.uniform(-20, 60))
+        keyed.append((at, i, msg))
+    skewed = [msg for _, _, msg in sorted(keyed, key=lambda x: (x[0], x[1]))]
+    in_order = run(EstimatorCore(), msgs)
+    shuffled = run(EstimatorCore(), skewed)
+    dump = lambda out, t: [encode(x) for x in of(out, t)]  # noqa: E731
+    assert dump(shuffled, m.VehicleState) == dump(in_order, m.VehicleState)
+    assert dump(shuffled, m.Spectrum) == dump(in_order, m.Spectrum)
