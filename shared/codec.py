@@ -21,6 +21,26 @@ from shared.messages import Message
 M = TypeVar("M", bound=Message)
 
 
+def jsonable(value, max_array: int = 0):
+    """A message dump as plain JSON values for people and JSON channels: arrays with up to
+    ``max_array`` elements as lists (NaN as null), longer ones and bytes summarised."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {k: jsonable(v, max_array) for k, v in value.items()}
+    if isinstance(value, list):
+        return [jsonable(v, max_array) for v in value]
+    if isinstance(value, np.ndarray):
+        if value.size and value.size <= max_array:
+            if value.dtype.kind == "f":
+                return np.where(np.isfinite(value), value, None).tolist()
+            return value.tolist()
+        return f"<{value.dtype} array {list(value.shape)}>"
+    if isinstance(value, bytes):
+        return f"<{len(value)} bytes>"
+    return value
+
+
 class DecodeError(ValueError):
     """A payload that does not match its key's message model."""
 

@@ -1,6 +1,6 @@
 """``rca echo KEY``: print decoded messages on a key, like ``ros2 topic echo``.
 
-Arrays are summarised (dtype and shape), bytes by their length.
+Arrays are summarised (dtype and shape), bytes by their length (``shared.codec.jsonable``).
 """
 
 from __future__ import annotations
@@ -9,23 +9,10 @@ import argparse
 import json
 import queue
 
-import numpy as np
-
 from shared.bus import Bus
+from shared.codec import jsonable
 from shared.config import ConfigError
 from shared.service import add_bus_arguments, config_from_args, setup_logging
-
-
-def summarise(value):
-    if isinstance(value, dict):
-        return {k: summarise(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [summarise(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return f"<{value.dtype} array {list(value.shape)}>"
-    if isinstance(value, bytes):
-        return f"<{len(value)} bytes>"
-    return value
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -63,8 +50,7 @@ def run(args: argparse.Namespace) -> int:
                 except queue.Empty:
                     print(f"rca echo: nothing on {bus.keys[args.key]} for {args.timeout:g} s")
                     return 1
-                print(json.dumps(summarise(msg.model_dump(mode="python")), default=str),
-                      flush=True)
+                print(json.dumps(jsonable(msg.model_dump()), default=str), flush=True)
                 seen += 1
         except KeyboardInterrupt:
             pass

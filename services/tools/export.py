@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from shared import messages as m
-from shared.codec import decode
+from shared.codec import decode, jsonable
 from shared.keys import topic
 
 MAX_JSON_ARRAY = 20000   # longer arrays are summarised in the JSON channels
@@ -27,21 +27,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("input", nargs="+", help="recorded MCAP file(s)")
     p.add_argument("output")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT")
-
-
-def _json(value):
-    if isinstance(value, dict):
-        return {k: _json(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json(v) for v in value]
-    if isinstance(value, np.ndarray):
-        if value.size <= MAX_JSON_ARRAY:
-            return np.where(np.isfinite(value), value, None).tolist() \
-                if value.dtype.kind == "f" else value.tolist()
-        return f"<{value.dtype} array {list(value.shape)}>"
-    if isinstance(value, bytes):
-        return f"<{len(value)} bytes>"
-    return value
 
 
 def _ts(ns: int):
@@ -117,13 +102,13 @@ class FoxgloveExporter:
             if isinstance(msg, m.Odometry):
                 self._tf(stamp, msg.header.frame_id or "odom", msg.child_frame_id,
                          pose.position, pose.orientation, log_time)
-            self._channel(key, None, type(msg)).log(_json(msg.model_dump()), log_time=log_time)
+            self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY), log_time=log_time)
         else:
             if isinstance(msg, m.CameraInfo):
                 t = msg.camera_in_base
                 self._tf(stamp, "base_link", msg.header.frame_id or "camera_optical",
                          t.translation, t.rotation, log_time)
-            self._channel(key, None, type(msg)).log(_json(msg.model_dump()), log_time=log_time)
+            self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY), log_time=log_time)
         self.count += 1
 
     def _tf(self, stamp, parent: str, child: str, t: m.Vector3, q: m.Quaternion, log_time: int):
