@@ -16,6 +16,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("services.router.__main__", "run a Zenoh router for the stack (tcp/127.0.0.1:7447)"),
     "sim": ("services.sim.__main__", "the simulated wheelchair: camera, IMU, odometry, points"),
     "estimator": ("services.estimator.__main__", "vehicle state, vibration spectra and live PMI"),
+    "terrain": ("services.terrain.__main__", "camera frames to costmaps, live-swappable backends"),
+    "backend": ("services.tools.backend", "show or switch the terrain backend, live"),
     "recorder": ("services.recorder.__main__", "record the vehicle's keys to MCAP sessions"),
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),

@@ -235,6 +235,7 @@ class Bus:
         self._errors = RateLimitedLog(log)
         self._declared: list[Any] = []
         self._publishers: list[Publisher] = []
+        self._extra_dispatchers: list[_Dispatcher] = []
         self._closed = False
         self.session = open_session(zenoh_config(cfg, mode), cfg.zenoh.connect, wait_s, stop)
         self._dispatcher = _Dispatcher(self)
@@ -324,8 +325,11 @@ class Bus:
 
     # --- queries --------------------------------------------------------------------------
 
-    def queryable(self, name: str, handler: Callable[[Any], m.Message]) -> None:
-        """Answer queries on ``name``: ``handler(request) -> reply`` on the dispatcher thread.
+    def queryable(self, name: str, handler: Callable[[Any], m.Message], *,
+                  own_thread: bool = False) -> None:
+        """Answer queries on ``name``: ``handler(request) -> reply`` on the dispatcher thread,
+        or with ``own_thread`` on a thread of its own (a slow request, like loading a model,
+        then never holds up the data).
 
         A bad request, or a handler that raises, gets an error reply
         (:class:`~shared.messages.ErrorReply`) and the queryable keeps serving.
@@ -358,8 +362,12 @@ class Bus:
             finally:
                 query.drop()
 
-        inbox = self._dispatcher.add(_Inbox(name, None, process))
-        put = self._dispatcher.put
+        dispatcher = self._dispatcher
+        if own_thread:
+            dispatcher = _Dispatcher(self)
+            self._extra_dispatchers.append(dispatcher)
+        inbox = dispatcher.add(_Inbox(name, None, process))
+        put = dispatcher.put
         self._declared.append(
             self.session.declare_queryable(key, lambda query: put(inbox, query)))
 
@@ -452,7 +460,8 @@ class Bus:
             self._stats_thread.join(timeout=2.0)
         for entity in self._declared:
             entity.undeclare()
-        self._dispatcher.stop()
+        for dispatcher in [self._dispatcher, *self._extra_dispatchers]:
+            dispatcher.stop()
         for pub in self._publishers:
             pub.undeclare()
         self._token.undeclare()

@@ -1,0 +1,1 @@
+"""The terrain service: camera frames to costmaps with live-swappable backends."""

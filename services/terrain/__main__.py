@@ -1,0 +1,33 @@
+"""``rca terrain``: camera frames to costmaps, with live-swappable backends."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shared.service import add_bus_arguments, run_service
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backend", choices=["rca", "semantic", "geometric"],
+                        help="the backend to start with (default: [terrain] backend)")
+    parser.add_argument("--model", help="model file for the starting backend")
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.terrain.node import TerrainNode
+
+    def make(bus, cfg):
+        if args.model:
+            section = cfg.sections.setdefault("terrain", {})
+            section.setdefault("models", {})[args.backend or section.get("backend", "rca")] = \
+                args.model
+        return TerrainNode(bus, cfg, args.backend)
+
+    return run_service("terrain", make, args)
+
+
+if __name__ == "__main__":
+    from services.cli import main
+    sys.exit(main(["terrain", *sys.argv[1:]]))

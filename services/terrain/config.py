@@ -1,0 +1,24 @@
+"""The ``[terrain]`` config section."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from shared.config import Section
+
+
+class TerrainSettings(Section):
+    backend: str = "rca"
+    models: dict[str, str] = Field(default_factory=lambda: {
+        "rca": "models/rca.onnx", "semantic": "models/semantic.onnx"})
+    patch_size: int = Field(default=256, ge=16, description="px, the paper's")
+    stride: int = Field(default=256, ge=8, description="px; smaller overlaps the patches")
+    resolution: float = Field(default=0.1, gt=0, description="costmap cell, m")
+    range_m: float = Field(default=8.0, gt=0, description="costmap extent ahead, m")
+    width_m: float = Field(default=8.0, gt=0, description="costmap extent across, m")
+    threads: int = Field(default=2, ge=1, le=64, description="onnxruntime intra-op threads")
+    class_costs: dict[str, float] = Field(default_factory=dict,
+                                          description="semantic: overrides the model's table")
+    obstacle_height: float = Field(default=0.15, gt=0, description="geometric, m (CMU)")
+    ground_height: float = Field(default=0.10, gt=0, description="geometric, m (CMU)")
+    roughness_scale: float = Field(default=0.02, gt=0, description="geometric: std for cost 1")

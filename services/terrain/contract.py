@@ -1,0 +1,128 @@
+"""The model contract (docs/model-contract.md): load an ONNX file and check every rule."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+CONTRACT = "1"
+REQUIRED = ("rca.contract", "rca.kind", "rca.patch_size", "rca.input_size", "rca.normalization",
+            "rca.outputs")
+
+
+class ContractError(ValueError):
+    """A model that breaks the contract; the message names the rule."""
+
+
+@dataclass
+class TerrainModel:
+    path: str
+    model_id: str
+    kind: str
+    patch_size: int
+    input_size: int
+    mean: np.ndarray
+    std: np.ndarray
+    classes: list[str]
+    class_costs: dict[str, float]
+    metadata: dict[str, str]
+    session: object
+
+    def run(self, patches: np.ndarray) -> np.ndarray:
+        """N x 3 x S x S normalised patches -> N costs in [0, 1]."""
+        if self.kind == "rca":
+            (cost,) = self.session.run(["cost"], {"patches": patches})
+            return np.clip(cost[:, 0], 0.0, 1.0).astype(np.float32)
+        (logits,) = self.session.run(["logits"], {"patches": patches})
+        table = np.array([self.class_costs[c] for c in self.classes], np.float32)
+        return table[np.argmax(logits, axis=1)]
+
+
+def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = None,
+         batch: int = 10) -> TerrainModel:
+    """Open, check, test-run and warm up a model; raises ContractError naming what is wrong."""
+    import onnxruntime as ort
+
+    p = Path(path)
+    if not p.is_file():
+        raise ContractError(f"{path}: no such model file")
+    data = p.read_bytes()
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    try:
+        session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:
+        raise ContractError(f"{path}: not a model onnxruntime can open: {exc}") from None
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    missing = [k for k in REQUIRED if k not in meta]
+    if missing:
+        raise ContractError(f"{path}: metadata lacks {', '.join(missing)}")
+    if meta["rca.contract"] != CONTRACT:
+        raise ContractError(f"{path}: contract version {meta['rca.contract']!r}, "
+                            f"this service serves {CONTRACT!r}")
+    kind = meta["rca.kind"]
+    if kind not in ("rca", "semantic"):
+        raise ContractError(f"{path}: rca.kind must be rca or semantic, not {kind!r}")
+    try:
+        patch, size = int(meta["rca.patch_size"]), int(meta["rca.input_size"])
+        norm = json.loads(meta["rca.normalization"])
+        mean = np.array(norm["mean"], np.float32).reshape(3)
+        std = np.array(norm["std"], np.float32).reshape(3)
+        json.loads(meta["rca.outputs"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ContractError(f"{path}: bad metadata value: {exc}") from None
+    if patch < 8 or size < 4 or not np.all(std > 0):
+        raise ContractError(f"{path}: patch_size, input_size and std must be positive")
+    inputs = session.get_inputs()
+    if len(inputs) != 1 or inputs[0].name != "patches":
+        raise ContractError(f"{path}: the one input must be named 'patches'")
+    shape = inputs[0].shape
+    if inputs[0].type != "tensor(float)" or len(shape) != 4 or shape[1] != 3 \
+            or shape[2] != size or shape[3] != size:
+        raise ContractError(f"{path}: input 'patches' must be float32 N x 3 x {size} x {size}, "
+                            f"is {inputs[0].type} {shape}")
+    outputs = {o.name: o.shape for o in session.get_outputs()}
+    classes: list[str] = []
+    costs: dict[str, float] = {}
+    if kind == "rca":
+        if "cost" not in outputs or len(outputs["cost"]) != 2 or outputs["cost"][1] != 1:
+            raise ContractError(f"{path}: an rca model needs output 'cost' N x 1")
+        if "spectrum" in outputs and outputs["spectrum"][1:] != [387]:
+            raise ContractError(f"{path}: output 'spectrum' must be N x 387")
+    else:
+        try:
+            classes = list(json.loads(meta["rca.classes"]))
+            costs = {str(k): float(v) for k, v in json.loads(meta["rca.class_costs"]).items()}
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise ContractError(f"{path}: a semantic model needs rca.classes and "
+                                f"rca.class_costs: {exc}") from None
+        costs.update(class_costs or {})
+        if "logits" not in outputs or outputs["logits"][1:] != [len(classes)]:
+            raise ContractError(f"{path}: a semantic model needs output 'logits' N x "
+                                f"{len(classes)}")
+        lacking = [c for c in classes if c not in costs]
+        if lacking or not all(0.0 <= v <= 1.0 for v in costs.values()):
+            raise ContractError(f"{path}: class_costs must give every class ({lacking} lack one) "
+                                f"a cost in [0, 1]")
+    model = TerrainModel(path=str(p), model_id=f"{p.name}@{hashlib.sha256(data).hexdigest()[:12]}",
+                         kind=kind, patch_size=patch, input_size=size, mean=mean, std=std,
+                         classes=classes, class_costs=costs, metadata=meta, session=session)
+    probe = np.zeros((2, 3, size, size), np.float32)
+    try:
+        out = session.run(None, {"patches": probe})
+    except Exception as exc:
+        raise ContractError(f"{path}: the test run failed: {exc}") from None
+    results = dict(zip((o.name for o in session.get_outputs()), out))
+    for name, value in results.items():
+        if value.shape[0] != 2 or not np.all(np.isfinite(value)):
+            raise ContractError(f"{path}: output {name!r} of the test run is not 2 rows of "
+                                f"finite values")
+    if kind == "rca" and not np.all((results["cost"] >= 0) & (results["cost"] <= 1)):
+        raise ContractError(f"{path}: 'cost' of the test run is outside [0, 1]")
+    model.run(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
+    return model

@@ -1,0 +1,32 @@
+"""``rca backend [NAME] [--model PATH]``: show or switch the terrain backend, live."""
+
+from __future__ import annotations
+
+import argparse
+
+from shared import messages as m
+from shared.service import add_bus_arguments, config_from_args, setup_logging
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", nargs="?", help="rca, semantic or geometric (omit to show)")
+    parser.add_argument("--model", help="an ONNX file for the backend")
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from shared.bus import Bus, RequestError
+    setup_logging(args.log_level)
+    cfg = config_from_args(args)
+    req = m.BackendRequest(header=m.Header(stamp=0), op="set" if args.name else "get",
+                           backend=args.name, model=args.model)
+    try:
+        with Bus(cfg, "backend-cli", stats=False, wait_s=3.0) as bus:
+            reply = bus.request("terrain/backend", req, timeout=30.0)
+    except (ConnectionError, RequestError) as exc:
+        print(f"rca backend: {exc}")
+        return 1
+    print(f"current: {reply.current}; available: {', '.join(reply.available)}")
+    for name, model_id in reply.model_ids.items():
+        print(f"  {name}: {model_id}")
+    return 0

@@ -1,0 +1,183 @@
+"""The terrain core and the model contract, with small real ONNX models."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+
+from services.sim import scenario as scenarios
+from services.sim.core import SimCore
+from services.terrain import onnx_builder as build
+from services.terrain.config import TerrainSettings
+from services.terrain.contract import ContractError, load
+from services.terrain.core import GeometricBackend, TerrainCore, make_backend
+from shared import messages as m
+from shared.camera import PinholeCamera
+from shared.config import load_config
+
+CFG = load_config(env={})
+CAM = PinholeCamera.from_settings(CFG.camera)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("models")
+    return {"rca": build.brightness_model(d / "rca.onnx", gain=4.0),
+            "dark": build.brightness_model(d / "dark.onnx", gain=-4.0),
+            "semantic": build.semantic_model(d / "semantic.onnx"),
+            "cnn": build.cnn_model(d / "cnn.onnx"), "dir": d}
+
+
+def settings(models, **kw) -> TerrainSettings:
+    return TerrainSettings(models={"rca": models["rca"], "semantic": models["semantic"]}, **kw)
+
+
+def frame(image: np.ndarray, stamp: int = 1) -> m.Image:
+    return m.Image.from_array(m.Header(stamp=stamp, frame_id="camera_optical"), image)
+
+
+def lanes_frame(near: str, far: str, from_x: float = 3.2) -> np.ndarray:
+    """The camera at x = 1 m: ``near`` ground to ``from_x``, then ``far``."""
+    scene = scenarios.parse({"name": "t", "size": [30, 10], "start": [1, 5, 0],
+                             "background": near,
+                             "regions": [{"id": "far", "terrain": far,
+                                          "rect": [from_x, 0, 30, 10]}]})
+    return SimCore(scene, CFG, seed=0).render_now()
+
+
+def test_a_patch_footprint_lands_where_the_camera_says(models):
+    core = TerrainCore(settings(models), CAM, make_backend("rca", settings(models)))
+    proj, grid = core.projection, core.grid
+    rows, cols = proj.index.shape
+    assert (rows, cols) == (80, 80) and grid.boxes.shape == (10, 4)
+    cx = proj.origin_x + (np.arange(cols) + 0.5) * proj.resolution
+    cy = proj.origin_y + (np.arange(rows) + 0.5) * proj.resolution
+    assert proj.index[40, 5] == -1                  # 0.55 m ahead: under the camera, unseen
+    for r, c in [(40, 20), (40, 60), (30, 45), (55, 30), (45, 70)]:
+        k = proj.index[r, c]
+        assert k >= 0
+        uv, _ = CAM.project([[cx[c], cy[r], 0.0]])
+        x0, y0, x1, y1 = grid.boxes[k]
+        assert x0 - 0.5 <= uv[0, 0] < x1 - 0.5 and y0 - 0.5 <= uv[0, 1] < y1 - 0.5
+    # the ground under a patch's centre pixel is a cell of that patch
+    for k, (u, v) in enumerate(grid.centres):
+        ((x, y),), hit = CAM.image_to_ground([[u, v]])
+        assert hit[0]
+        col, row = int((x - proj.origin_x) / 0.1), int((y - proj.origin_y) / 0.1)
+        if 0 <= row < rows and 0 <= col < cols:
+            assert proj.index[row, col] == k
+
+
+def test_unknown_cells_stay_unknown(models):
+    core = TerrainCore(settings(models), CAM, make_backend("rca", settings(models)))
+    _, costmap = core.on_image(frame(lanes_frame("asphalt", "asphalt")))
+    cost = costmap.cost
+    assert np.isnan(cost[:, :9]).all()            # under and just ahead of the chair: unseen
+    assert np.isnan(cost[0, :40]).all() and np.isnan(cost[-1, :40]).all()  # 4 m to the side
+    known = np.isfinite(cost)
+    assert 0.3 < known.mean() < 0.8 and np.all((cost[known] >= 0) & (cost[known] <= 1))
+    assert costmap.header.stamp == 1 and costmap.backend == "rca" and "rca.onnx@" in \
+        costmap.model_id
+
+
+def test_costs_follow_what_the_model_sees(models):
+    """The brightness model: bright gravel far ahead costs more than dark asphalt near."""
+    core = TerrainCore(settings(models), CAM, make_backend("rca", settings(models)))
+    _, costmap = core.on_image(frame(lanes_frame("asphalt", "gravel")))
+    near = np.nanmean(costmap.cost[35:45, 10:20])   # 1-2 m: asphalt, the near patch row
+    far = np.nanmean(costmap.cost[35:45, 40:70])    # 4-7 m: gravel, the far patch row
+    assert far > near + 0.2
+
+
+def test_semantic_backend_maps_classes_to_costs(models):
+    s = settings(models, class_costs={"asphalt": 0.1, "gravel": 0.9})
+    core = TerrainCore(s, CAM, make_backend("semantic", s))
+    image_cost, _ = core.on_image(frame(lanes_frame("asphalt", "gravel")))
+    assert {round(float(c), 3) for c in image_cost.cost} == {0.1, 0.9}
+    assert image_cost.cost[-1] == pytest.approx(0.1)   # the bottom row: near, asphalt
+    assert image_cost.cost[2] == pytest.approx(0.9)    # the top row: far, gravel
+
+
+def test_overlapping_patches_give_a_finer_grid(models):
+    s = settings(models, stride=128)
+    core = TerrainCore(s, CAM, make_backend("rca", s))
+    image_cost, costmap = core.on_image(frame(lanes_frame("asphalt", "gravel")))
+    assert (image_cost.rows, image_cost.cols) == (3, 9) and len(image_cost.cost) == 27
+    assert np.isfinite(costmap.cost).sum() > 1000
+
+
+def test_geometric_backend_sees_a_curb(models):
+    scene = scenarios.parse({"name": "t", "size": [30, 10], "start": [1, 5, 0], "regions": [
+        {"id": "kerb", "terrain": "curb", "rect": [5.0, 0, 30, 10], "elevation": 0.15}]})
+    sim = SimCore(scene, CFG, seed=0)
+    points = None
+    for _ in range(40):
+        points = next((x for x in sim.step() if isinstance(x, m.PointCloud)), points)
+    core = TerrainCore(settings(models), CAM, GeometricBackend(settings(models)))
+    core.on_points(points)
+    image_cost, costmap = core.on_image(frame(sim.render_now()))
+    cost = costmap.cost
+    edge = cost[35:45, 38:42]                    # 3.8-4.2 m ahead: the step (x = 5 - 1)
+    road, top = cost[35:45, 15:30], cost[35:45, 45:55]
+    assert np.all(np.nanmax(edge, axis=1) >= 0.9) and np.nanmax(edge) == 1.0
+    assert np.nanmax(road) < 0.5 and np.nanmax(top) < 0.5   # flat on both sides
+    assert np.isfinite(image_cost.cost).any() and costmap.backend == "geometric"
+
+
+def test_a_swap_under_a_burst_loses_no_frame(models):
+    s = settings(models)
+    core = TerrainCore(s, CAM, make_backend("rca", s))
+    image = frame(lanes_frame("asphalt", "gravel"))
+    new = make_backend("semantic", s)
+    out = []
+    swapper = threading.Timer(0.05, core.swap, args=(new,))
+    swapper.start()
+    for i in range(60):
+        out.append(core.on_image(image.model_copy(update={"header": m.Header(stamp=i)})))
+    swapper.join()
+    names = [c.backend for _, c in out]
+    assert len(out) == 60 and [c.header.stamp for _, c in out] == list(range(60))
+    switch = names.index("semantic")
+    assert 0 < switch and names == ["rca"] * switch + ["semantic"] * (60 - switch)
+    assert all(ic.backend == c.backend for ic, c in out)
+
+
+def test_mismatched_and_garbage_images_are_refused(models):
+    core = TerrainCore(settings(models), CAM, make_backend("rca", settings(models)))
+    with pytest.raises(ValueError, match="the camera is 1280x1024"):
+        core.on_image(frame(np.zeros((480, 640, 3), np.uint8)))
+    bad_jpeg = m.Image(header=m.Header(stamp=1), width=1280, height=1024, encoding="jpeg",
+                       data=b"\xff\xd8 not really a jpeg")
+    with pytest.raises(ValueError):
+        core.on_image(bad_jpeg)
+
+
+def test_contract_violations_are_refused(models, tmp_path):
+    d = models["dir"]
+    with pytest.raises(ContractError, match="no such model file"):
+        load(str(tmp_path / "missing.onnx"))
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    with pytest.raises(ContractError, match="onnxruntime can open"):
+        load(str(tmp_path / "junk.onnx"))
+    with pytest.raises(ContractError, match="contract version"):
+        load(build.brightness_model(tmp_path / "v2.onnx", meta={"rca.contract": "2"}))
+    with pytest.raises(ContractError, match="rca.kind"):
+        load(build.brightness_model(tmp_path / "kind.onnx", meta={"rca.kind": "magic"}))
+    with pytest.raises(ContractError, match="input 'patches' must be float32 N x 3 x 32"):
+        load(build.brightness_model(tmp_path / "size.onnx", meta={"rca.input_size": "32"}))
+    with pytest.raises(ContractError, match="bad metadata value"):
+        load(build.brightness_model(tmp_path / "norm.onnx", meta={"rca.normalization": "{}"}))
+    semantic = build.semantic_model(tmp_path / "s.onnx", costs={"asphalt": 0.1})
+    with pytest.raises(ContractError, match="class_costs must give every class"):
+        load(semantic)
+    with pytest.raises(ContractError, match="is a semantic model, not rca"):
+        make_backend("rca", TerrainSettings(models={"rca": models["semantic"]}))
+    with pytest.raises(ValueError, match="unknown backend 'lidar'"):
+        make_backend("lidar", TerrainSettings())
+    m_ok = load(models["cnn"])
+    assert m_ok.kind == "rca" and m_ok.input_size == 64 and json.loads(
+        m_ok.metadata["rca.normalization"])["std"] == [0.25] * 3
+    assert str(d) in m_ok.path
