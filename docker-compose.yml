@@ -29,6 +29,11 @@ services:
     <<: *rca-service
     command: ["estimator"]
 
+  terrain:
+    <<: *rca-service
+    # geometric until training ships models/rca.onnx; then: ["terrain", "--backend", "rca"]
+    command: ["terrain", "--backend", "geometric"]
+
   recorder:
     <<: *rca-service
     command: ["recorder", "--out", "/app/sessions"]

@@ -77,7 +77,11 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with Bus(cfg, service, mode=mode, wait_s=None, stop=stop) as bus:
-            node = make_node(bus, cfg)
+            try:
+                node = make_node(bus, cfg)
+            except ValueError as exc:    # a bad config section or model (ConfigError too)
+                log.error("refusing to start %s: %s", service, exc)
+                return 2
             log.info("%s up: vehicle %s, %s %s", service, cfg.vehicle_id, mode or cfg.zenoh.mode,
                      cfg.zenoh.listen or cfg.zenoh.connect)
             try:

@@ -1,0 +1,112 @@
+"""Terrain service latency: a 1280x1024 frame through to a published costmap.
+
+In one process: ``TerrainCore.on_image`` (decode, undistort, 10 patches, one batched
+ONNX call, ground projection) and the two publishes, with a 3-layer CNN of the
+size we expect training to ship (64x64 input, 16/32/64 channels, cost and
+spectrum heads).  The baseline in the same run is the naive pipeline: one
+session call per patch.  It also swaps backends under a burst and counts the
+frames left without a costmap (must be 0).
+
+    python -m bench.terrain [--frames 200] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.sim import scenario as scenarios
+from services.sim.core import SimCore
+from services.terrain import onnx_builder
+from services.terrain.config import TerrainSettings
+from services.terrain.core import ModelBackend, TerrainCore, make_backend
+from shared import messages as m
+from shared.bus import Bus
+from shared.camera import PinholeCamera
+from shared.config import load_config
+
+
+class PerPatchBackend(ModelBackend):
+    """The naive baseline: one onnxruntime call per patch."""
+
+    def patch_costs(self, image, grid):
+        batch = self.patches(image, grid)
+        return np.concatenate([self.model.run(batch[i:i + 1]) for i in range(len(batch))])
+
+
+def measure(core: TerrainCore, frames: list[m.Image], pubs) -> np.ndarray:
+    times = []
+    for f in frames:
+        t0 = time.perf_counter()
+        image_cost, costmap = core.on_image(f)
+        pubs[0].put(image_cost)
+        pubs[1].put(costmap)
+        times.append(time.perf_counter() - t0)
+    return np.array(times) * 1e3
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    cfg = load_config(env={})
+    cfg.zenoh.mode, cfg.zenoh.connect = "peer", []
+    tmp = Path(tempfile.mkdtemp(prefix="bench-terrain-"))
+    model = onnx_builder.cnn_model(tmp / "rca.onnx")
+    semantic = onnx_builder.semantic_model(tmp / "semantic.onnx")
+    s = TerrainSettings(models={"rca": model, "semantic": semantic}, threads=args.threads)
+    sim = SimCore(scenarios.load("scene5_gravel"), cfg, seed=0)
+    pixels = sim.render_now()
+    raw = [m.Image.from_array(m.Header(stamp=i), pixels) for i in range(args.frames)]
+    jpeg = [m.Image.from_array(m.Header(stamp=i), pixels, jpeg_quality=90)
+            for i in range(args.frames)]
+    camera = PinholeCamera.from_settings(cfg.camera)
+    print(f"bench/terrain: {args.frames} frames of 1280x1024, model {Path(model).stat().st_size} "
+          f"bytes (64x64 input), onnxruntime threads {args.threads}")
+    with Bus(cfg, "bench-terrain", stats=False) as bus:
+        pubs = (bus.publisher("terrain/image_cost"), bus.publisher("terrain/costmap"))
+        batched = make_backend("rca", s)
+        core = TerrainCore(s, camera, batched)
+        measure(core, raw[:10], pubs)                                    # warm up
+        results = {"batched, raw rgb8": measure(core, raw, pubs),
+                   "batched, JPEG": measure(core, jpeg, pubs)}
+        core.backend = PerPatchBackend("rca", batched.model)
+        results["per-patch calls, raw"] = measure(core, raw, pubs)
+        for label, t in results.items():
+            print(f"  {label:<22} p50 {np.percentile(t, 50):6.2f} ms   p99 "
+                  f"{np.percentile(t, 99):6.2f} ms")
+        ratio = np.percentile(results["per-patch calls, raw"], 50) / \
+            np.percentile(results["batched, raw rgb8"], 50)
+        print(f"  batching is {ratio:.2f}x faster than one call per patch (p50)")
+        # swap gap: backends alternate under a burst; every frame must still get a costmap
+        core = TerrainCore(s, camera, batched)
+        other = make_backend("semantic", s)
+        done, served = threading.Event(), []
+
+        def swapper():
+            while not done.is_set():
+                core.swap(other if core.backend is batched else batched)
+                time.sleep(0.01)
+
+        thread = threading.Thread(target=swapper)
+        thread.start()
+        for f in raw:
+            served.append(core.on_image(f)[1])
+        done.set()
+        thread.join()
+        names = [c.backend for c in served]
+        swaps = sum(a != b for a, b in zip(names, names[1:]))
+        print(f"  swap gap: {len(raw) - len(served)} frames without a costmap over {swaps} swaps")
+    print("  targets: p50 <= 25 ms, p99 <= 60 ms (batched, raw); swap gap 0")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+"""`rca terrain` over real Zenoh: costmaps from the simulator's camera, live backend swaps,
+the infer queryable, and bad input answered without a crash."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from services.terrain import onnx_builder as build
+from shared import messages as m
+from shared.bus import Bus, RequestError
+from tests.conftest import loopback_config, wait_until
+
+RCA = [sys.executable, "-m", "services.cli"]
+
+
+@pytest.fixture
+def models(tmp_path):
+    return {"rca": build.brightness_model(tmp_path / "rca.onnx", gain=4.0),
+            "semantic": build.semantic_model(tmp_path / "semantic.onnx"), "dir": tmp_path}
+
+
+def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
+    config = tmp_path / "vehicle.toml"
+    config.write_text(f'[terrain]\nbackend = "rca"\n[terrain.models]\nrca = "{models["rca"]}"\n'
+                      f'semantic = "{models["semantic"]}"\n')
+    procs = [subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL)]
+    try:
+        with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
+            costmaps, image_costs, stats = [], [], []
+            bus.subscribe("terrain/costmap", costmaps.append)
+            bus.subscribe("terrain/image_cost", image_costs.append)
+            bus.subscribe("stats/terrain", stats.append)
+            procs.append(subprocess.Popen(RCA + ["terrain", "--config", str(config),
+                                                 "--connect", endpoint]))
+            assert wait_until(lambda: "terrain" in bus.alive(0.5), 30)
+            # the tour: asphalt then pavers 5.5 m ahead: the camera sees both
+            procs.append(subprocess.Popen(RCA + ["sim", "--scenario", "tour", "--speed", "1",
+                                                 "--connect", endpoint]))
+            assert wait_until(lambda: len(costmaps) >= 5, 30)
+            first = costmaps[-1]
+            assert first.backend == "rca" and first.cost.shape == (80, 80)
+            assert np.isnan(first.cost[:, :9]).all() and np.isfinite(first.cost).mean() > 0.3
+            assert image_costs[-1].rows == 2 and image_costs[-1].cols == 5
+
+            # a live swap: every frame keeps its costmap, old backend then new
+            n0 = len(costmaps)
+            out = subprocess.run(RCA + ["backend", "semantic", "--connect", endpoint],
+                                 capture_output=True, text=True, timeout=60)
+            assert out.returncode == 0 and "current: semantic" in out.stdout, out
+            assert wait_until(lambda: costmaps[-1].backend == "semantic", 10)
+            names = [c.backend for c in costmaps[n0 - 1:]]
+            switch = names.index("semantic")
+            assert names == ["rca"] * switch + ["semantic"] * (len(names) - switch)
+            stamps = [c.header.stamp for c in costmaps]
+            assert np.all(np.diff(stamps) == 200_000_000)     # 5 Hz, no frame without a map
+
+            # refusals: unknown backend, bad model; the current backend keeps serving
+            bad = tmp_path / "bad.onnx"
+            bad.write_bytes(b"garbage")
+            req = m.BackendRequest(header=m.Header(stamp=0), op="set", backend="lidar")
+            with pytest.raises(RequestError, match="unknown backend 'lidar'"):
+                bus.request("terrain/backend", req)
+            with pytest.raises(RequestError, match="onnxruntime can open"):
+                bus.request("terrain/backend", req.model_copy(update={
+                    "backend": "rca", "model": str(bad)}))
+            reply = bus.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=0)))
+            assert reply.current == "semantic" and set(reply.model_ids) == {"rca", "semantic"}
+            n1 = len(costmaps)
+            assert wait_until(lambda: len(costmaps) > n1 + 2, 5)
+
+            # garbage and a mismatched frame: counted, and serving goes on
+            bus.session.put(bus.keys["sensors/camera/image"], b"\x00\x01 not an image")
+            small = m.Image.from_array(m.Header(stamp=1), np.zeros((48, 64, 3), np.uint8))
+            bus.publisher("sensors/camera/image").put(small)
+            assert wait_until(lambda: any(s.counters.get("bad_frames", 0) >= 1 and
+                                          s.keys["sensors/camera/image"].decode_errors >= 1
+                                          for s in stats), 10)
+            n2 = len(costmaps)
+            assert wait_until(lambda: len(costmaps) > n2 + 2, 5)
+
+            # the inference-server face
+            frame = m.Image.from_array(m.Header(stamp=42), np.full((1024, 1280, 3), 200,
+                                                                   np.uint8))
+            got = bus.request("terrain/infer", m.InferRequest(header=m.Header(stamp=42),
+                                                              image=frame, backend="rca"))
+            assert got.header.stamp == 42 and got.backend == "rca"
+            assert np.nanmin(got.cost) > 0.5                 # bright: the model calls it costly
+            with pytest.raises(RequestError, match="camera is 1280x1024"):
+                bus.request("terrain/infer", m.InferRequest(header=m.Header(stamp=1), image=small))
+    finally:
+        for p in reversed(procs):
+            p.send_signal(signal.SIGTERM)
+            assert p.wait(timeout=15) == 0
+
+
+def test_a_bad_model_refuses_to_start(endpoint, tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"garbage")
+    router = subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL)
+    try:
+        out = subprocess.run(RCA + ["terrain", "--model", str(bad), "--connect", endpoint],
+                             capture_output=True, text=True, timeout=60)
+    finally:
+        router.send_signal(signal.SIGTERM)
+        router.wait(timeout=10)
+    assert out.returncode == 2 and "onnxruntime can open" in out.stderr
+    assert "Traceback" not in out.stderr
