@@ -38,7 +38,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
+    # SIGTERM (a timeout, a supervisor) unwinds like Ctrl-C, so the children are stopped too
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     rca = [sys.executable, "-m", "services.cli"]
     quiet = ["--log-level", "WARNING"]
@@ -50,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     counts = {k: 0 for k in WATCH}
     pmi: dict[str, list[float]] = {}
     truth = None
-    ok = False
+    ok = interrupted = False
     try:
         with Bus(cfg, "demo", stats=False, wait_s=15) as bus:
             for name in WATCH:
@@ -85,11 +91,16 @@ def run(args: argparse.Namespace) -> int:
                 if truth is not None and truth.pose.position.x > 34.0:
                     ok = True
                     break
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
         for name in ("sim", "estimator", "router"):
             if name in procs and procs[name].poll() is None:
                 procs[name].send_signal(signal.SIGTERM)
         codes = {name: p.wait(timeout=10) for name, p in procs.items()}
+    if interrupted:
+        print("rca demo: interrupted; every process stopped")
+        return 130
     print("\nmessages seen: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     print("ride comfort, PMI on the Z axis over 1 s windows (mean per region):")
     for region, values in pmi.items():
