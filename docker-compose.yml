@@ -34,6 +34,10 @@ services:
     # geometric until training ships models/rca.onnx; then: ["terrain", "--backend", "rca"]
     command: ["terrain", "--backend", "geometric"]
 
+  planner:
+    <<: *rca-service
+    command: ["planner"]
+
   recorder:
     <<: *rca-service
     command: ["recorder", "--out", "/app/sessions"]

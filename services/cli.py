@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "estimator": ("services.estimator.__main__", "vehicle state, vibration spectra and live PMI"),
     "terrain": ("services.terrain.__main__", "camera frames to costmaps, live-swappable backends"),
     "backend": ("services.tools.backend", "show or switch the terrain backend, live"),
+    "planner": ("services.planner.__main__", "the local planner: comfortable paths, smooth cmd_vel"),
+    "goal": ("services.tools.goal", "send a goal point or heading to the planner"),
     "recorder": ("services.recorder.__main__", "record the vehicle's keys to MCAP sessions"),
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),

@@ -1,0 +1,22 @@
+"""``rca planner``: the shared-autonomy local planner."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shared.service import add_bus_arguments, run_service
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.planner.node import PlannerNode
+    return run_service("planner", PlannerNode, args)
+
+
+if __name__ == "__main__":
+    from services.cli import main
+    sys.exit(main(["planner", *sys.argv[1:]]))

@@ -1,0 +1,33 @@
+"""The ``[planner]`` config section."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from shared.config import Section
+
+
+class PlannerSettings(Section):
+    rate_hz: float = Field(default=20.0, gt=0, description="cmd_vel rate, sensor time")
+    vehicle_width: float = Field(default=0.70, gt=0, description="m")
+    margin: float = Field(default=0.10, ge=0, description="m on each side")
+    path_length: float = Field(default=3.0, gt=0.5, description="m, at path scale 1")
+    max_speed: float = Field(default=1.0, gt=0)
+    min_speed: float = Field(default=0.25, ge=0, description="on the costliest ground")
+    max_accel: float = Field(default=0.5, gt=0, description="m/s^2")
+    max_jerk: float = Field(default=1.5, gt=0, description="m/s^3")
+    max_yaw_rate: float = Field(default=0.8, gt=0, description="rad/s")
+    max_yaw_accel: float = Field(default=1.5, gt=0, description="rad/s^2")
+    max_yaw_jerk: float = Field(default=6.0, gt=0, description="rad/s^3")
+    stop_accel: float = Field(default=1.2, gt=0, description="m/s^2 when stopping for safety")
+    comfort_weight: float = Field(default=4.0, ge=0, description="cost along the path")
+    dir_weight: float = Field(default=1.0, ge=0, description="toward the goal, per rad")
+    unknown_cost: float = Field(default=0.4, ge=0, le=1)
+    obstacle_height: float = Field(default=0.15, gt=0, description="m above the ground")
+    max_step: float = Field(default=0.05, gt=0, description="m: a step the chair cannot climb")
+    memory_size: float = Field(default=16.0, gt=2, description="m, square, around the chair")
+    resolution: float = Field(default=0.1, gt=0)
+    decay_time: float = Field(default=10.0, gt=0, description="s, as CMU's decayTime")
+    costmap_timeout: float = Field(default=0.5, gt=0)
+    state_timeout: float = Field(default=0.2, gt=0)
+    goal_tolerance: float = Field(default=0.3, gt=0)

@@ -1,0 +1,380 @@
+"""The planner core: cost memory, obstacles from geometry, a trajectory library, smooth commands.
+
+Pure, in sensor time.  ``on_state`` drives it: every 1/``rate_hz`` of state
+stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
+``planner/status``.
+
+- **Cost memory.**  Each bird's-eye costmap is fused into a rolling grid in the
+  odometry frame (with the pose at the costmap's stamp), so ground seen a few
+  metres back stays known after it leaves the camera's view.  Cells older than
+  ``decay_time`` are forgotten (CMU's decayTime); unknown cells stay unknown.
+- **Obstacles from geometry, whatever the backend.**  Points more than
+  ``obstacle_height`` above the ground, or a step higher than ``max_step``
+  within 0.2 m (a curb the chair cannot climb), block a cell.
+- **Trajectory library** (after CMU's localPlanner / path_generator): arcs of 5
+  curvatures leaving at 25 headings from -90 to +90 degrees.  A path is scored
+  on its swept footprint (width + margins): the mean comfort cost
+  (``unknown_cost`` where unknown) and the turn toward the goal; a path that
+  crosses an obstacle is out.  With nothing free the path scale shrinks, then
+  the range; with still nothing free the chair stops and says so.
+- **Commands.**  Pure pursuit on the chosen path; slower on costlier ground;
+  linear and angular acceleration and jerk limits; a stop at the goal.
+- **Safety.**  It stops, naming the reason, when the costmap is older than
+  ``costmap_timeout`` or the state older than ``state_timeout``, with no goal,
+  or under an engaged estop; it resumes by itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.planner.config import PlannerSettings
+from shared import geometry
+from shared import messages as m
+
+STEP_RADIUS = 0.2
+SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
+
+
+class RollingGrid:
+    """Cells around the chair in the odometry frame: a value and when it was seen."""
+
+    def __init__(self, size: float, resolution: float):
+        self.res = resolution
+        self.n = int(round(size / resolution))
+        self.value = np.full((self.n, self.n), np.nan, np.float32)
+        self.seen = np.zeros((self.n, self.n), np.int64)
+        self.ox = self.oy = None       # odom coordinates of cell (0, 0)'s corner
+
+    def recentre(self, x: float, y: float) -> None:
+        half = self.n * self.res / 2
+        if self.ox is None:
+            self.ox, self.oy = x - half, y - half
+            return
+        cx, cy = self.ox + half, self.oy + half
+        if abs(x - cx) < half / 4 and abs(y - cy) < half / 4:
+            return
+        dc = int(round((x - cx) / self.res))
+        dr = int(round((y - cy) / self.res))
+        self.value = _shift(self.value, dr, dc, np.nan)
+        self.seen = _shift(self.seen, dr, dc, 0)
+        self.ox += dc * self.res
+        self.oy += dr * self.res
+
+    def cells(self, x, y):
+        c = np.floor((np.asarray(x) - self.ox) / self.res).astype(np.int64)
+        r = np.floor((np.asarray(y) - self.oy) / self.res).astype(np.int64)
+        inside = (c >= 0) & (c < self.n) & (r >= 0) & (r < self.n)
+        return r, c, inside
+
+    def write(self, x, y, values, stamp: int) -> None:
+        r, c, inside = self.cells(x, y)
+        self.value[r[inside], c[inside]] = values[inside]
+        self.seen[r[inside], c[inside]] = stamp
+
+    def read(self, x, y, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
+        if self.ox is None:
+            return np.full(np.shape(x), default, np.float32)
+        r, c, inside = self.cells(x, y)
+        rr, cc = np.clip(r, 0, self.n - 1), np.clip(c, 0, self.n - 1)
+        v = self.value[rr, cc]
+        fresh = inside & (now - self.seen[rr, cc] <= decay_ns) & np.isfinite(v)
+        return np.where(fresh, v, default)
+
+
+def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
+    out = np.full_like(a, fill)
+    n = a.shape[0]
+    if abs(dr) >= n or abs(dc) >= n:
+        return out
+    src_r = slice(max(dr, 0), n + min(dr, 0))
+    dst_r = slice(max(-dr, 0), n + min(-dr, 0))
+    src_c = slice(max(dc, 0), n + min(dc, 0))
+    dst_c = slice(max(-dc, 0), n + min(-dc, 0))
+    out[dst_r, dst_c] = a[src_r, src_c]
+    return out
+
+
+def make_library(length: float, spacing: float = 0.1):
+    """(paths x points x 2) in base_link: arcs by initial heading and curvature."""
+    headings = np.radians(np.arange(-90, 90.1, 7.5))
+    curvatures = np.array([-0.6, -0.3, 0.0, 0.3, 0.6])
+    s = np.arange(1, int(round(length / spacing)) + 1) * spacing
+    paths, meta = [], []
+    for h in headings:
+        for k in curvatures:
+            if abs(k) < 1e-9:
+                x, y = s * np.cos(h), s * np.sin(h)
+            else:
+                x = (np.sin(h + k * s) - np.sin(h)) / k
+                y = (np.cos(h) - np.cos(h + k * s)) / k
+            paths.append(np.column_stack([x, y]))
+            meta.append((h, k))
+    return np.array(paths), np.array(meta)
+
+
+class Smoother:
+    """A command under acceleration and jerk limits."""
+
+    def __init__(self, accel: float, jerk: float):
+        self.accel, self.jerk = accel, jerk
+        self.value = 0.0
+        self.rate = 0.0
+
+    def step(self, target: float, dt: float, accel: float | None = None) -> float:
+        """Advance one command period, integrated in 5 ms sub-steps so that the braking
+        curve lands on the target instead of overshooting it."""
+        a_max = accel or self.accel
+        n = max(1, int(round(dt / 0.005)))
+        h = dt / n
+        for _ in range(n):
+            dist = target - self.value
+            if abs(dist) < 1e-4 and abs(self.rate) <= self.jerk * h:
+                self.value, self.rate = target, 0.0
+                continue
+            want = float(np.clip(dist / 0.25, -a_max, a_max))   # approach in about 0.25 s
+            brake = math.sqrt(2 * self.jerk * abs(dist))         # what can still be taken out
+            want = float(np.clip(want, -brake, brake))
+            self.rate += float(np.clip(want - self.rate, -self.jerk * h, self.jerk * h))
+            self.rate = float(np.clip(self.rate, -a_max, a_max))
+            self.value += self.rate * h
+        return self.value
+
+
+class PlannerCore:
+    def __init__(self, settings: PlannerSettings | None = None):
+        self.s = s = settings or PlannerSettings()
+        self.cost = RollingGrid(s.memory_size, s.resolution)
+        self.obstacle = RollingGrid(s.memory_size, s.resolution)
+        self.paths, self.path_meta = make_library(s.path_length)
+        half = s.vehicle_width / 2 + s.margin
+        self._lateral = np.arange(-half, half + 1e-9, s.resolution)
+        self._states: list[m.VehicleState] = []
+        self.state: m.VehicleState | None = None
+        self.goal: m.Goal | None = None
+        self.estop = False
+        self.last_costmap = None
+        self._next_cycle = None
+        self.v = Smoother(s.max_accel, s.max_jerk)
+        self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
+        self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0}
+        self.status = ("idle", "no goal")
+
+    # --- inputs -------------------------------------------------------------------------
+
+    def on_goal(self, goal: m.Goal) -> None:
+        if goal.point is None and goal.heading is None:
+            self.goal = None
+            return
+        if goal.point is not None and max(abs(goal.point.x), abs(goal.point.y)) > 1e5:
+            self.counters["goals_refused"] += 1
+            return
+        if goal.header.frame_id == "base_link" and goal.heading is not None and self.state:
+            # a joystick direction: relative to the chair now, kept in odom
+            yaw = geometry.yaw_of(self.state.orientation.as_array())
+            goal = goal.model_copy(update={"heading": yaw + goal.heading,
+                                           "header": goal.header.model_copy(
+                                               update={"frame_id": "odom"})})
+        self.goal = goal
+
+    def on_estop(self, msg: m.EStop) -> None:
+        self.estop = msg.engaged
+
+    def _pose_at(self, stamp: int):
+        """The state pose (x, y, yaw) at or just before ``stamp`` (the newest if none)."""
+        best = None
+        for st in reversed(self._states):
+            if st.header.stamp <= stamp:
+                best = st
+                break
+        st = best or (self._states[0] if self._states else None)
+        if st is None:
+            return None
+        return st.position.x, st.position.y, geometry.yaw_of(st.orientation.as_array())
+
+    def on_costmap(self, cm: m.Costmap) -> list[m.Message]:
+        cost = np.asarray(cm.cost, np.float32)
+        known = np.isfinite(cost)
+        if np.any((cost[known] < 0) | (cost[known] > 1)) or cm.header.frame_id not in (
+                "base_link", ""):
+            self.counters["costmaps_refused"] += 1
+            return []
+        pose = self._pose_at(cm.header.stamp)
+        if pose is None:
+            return []
+        rows, cols = np.nonzero(known)
+        bx = cm.origin_x + (cols + 0.5) * cm.resolution
+        by = cm.origin_y + (rows + 0.5) * cm.resolution
+        wx, wy = _to_odom(pose, bx, by)
+        self.cost.recentre(pose[0], pose[1])
+        self.cost.write(wx, wy, cost[rows, cols], cm.header.stamp)
+        self.last_costmap = cm.header.stamp
+        if self.state is not None and cm.header.stamp - self.state.header.stamp > \
+                self.s.state_timeout * 1e9:
+            return self._stop(cm.header.stamp, "state stale")
+        return []
+
+    def on_points(self, pc: m.PointCloud) -> None:
+        pose = self._pose_at(pc.header.stamp)
+        pts = np.asarray(pc.points, np.float64)
+        if pose is None or not len(pts):
+            return
+        res = self.s.resolution
+        n = self.obstacle.n
+        c = np.floor(pts[:, 0] / res).astype(np.int64) + n // 2
+        r = np.floor(pts[:, 1] / res).astype(np.int64) + n // 2
+        ok = (c >= 0) & (c < n) & (r >= 0) & (r < n)
+        cell = r[ok] * n + c[ok]
+        z = pts[ok, 2]
+        top = np.full(n * n, -np.inf)
+        low = np.full(n * n, np.inf)
+        np.maximum.at(top, cell, z)
+        np.minimum.at(low, cell, z)
+        top, low = top.reshape(n, n), low.reshape(n, n)
+        k = int(round(STEP_RADIUS / res))
+        pt, pl = np.pad(top, k, constant_values=-np.inf), np.pad(low, k, constant_values=np.inf)
+        span = range(2 * k + 1)
+        near_top = np.max([pt[i:i + n, j:j + n] for i in span for j in span], axis=0)
+        near_low = np.min([pl[i:i + n, j:j + n] for i in span for j in span], axis=0)
+        ground = np.median(z[np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5]) if np.any(
+            np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5) else 0.0
+        seen = np.isfinite(top)
+        blocked = (near_top - near_low > self.s.max_step) | (top - ground > self.s.obstacle_height)
+        rows, cols = np.nonzero(seen)
+        bx = (cols - n // 2 + 0.5) * res
+        by = (rows - n // 2 + 0.5) * res
+        wx, wy = _to_odom(pose, bx, by)
+        self.obstacle.recentre(pose[0], pose[1])
+        self.obstacle.write(wx, wy, blocked[rows, cols].astype(np.float32), pc.header.stamp)
+
+    def on_state(self, st: m.VehicleState) -> list[m.Message]:
+        self.state = st
+        self.cost.recentre(st.position.x, st.position.y)
+        self.obstacle.recentre(st.position.x, st.position.y)
+        self._states.append(st)
+        if len(self._states) > 400:
+            del self._states[:200]
+        stamp = st.header.stamp
+        period = int(1e9 / self.s.rate_hz)
+        if self._next_cycle is None:
+            self._next_cycle = stamp
+        if stamp < self._next_cycle:
+            return []
+        self._next_cycle += period * max(1, (stamp - self._next_cycle) // period + 1)
+        self.counters["cycles"] += 1
+        return self._cycle(stamp, period * 1e-9)
+
+    # --- one cycle ------------------------------------------------------------------------
+
+    def _stop(self, stamp: int, reason: str, state: str = "stopped", dt: float = 0.05,
+              urgent: bool = True):
+        """Slow to a stop: briskly (``stop_accel``) for safety, smoothly otherwise."""
+        v = self.v.step(0.0, dt, self.s.stop_accel if urgent else None)
+        w = self.w.step(0.0, dt)
+        self.status = (state, reason)
+        return [self._cmd(stamp, v, w), self._status(stamp, state, reason)]
+
+    def _cycle(self, stamp: int, dt: float) -> list[m.Message]:
+        s = self.s
+        if self.estop:
+            return self._stop(stamp, "estop engaged", dt=dt)
+        if self.goal is None:
+            return self._stop(stamp, "no goal", "idle", dt, urgent=False)
+        if self.last_costmap is None or stamp - self.last_costmap > s.costmap_timeout * 1e9:
+            return self._stop(stamp, "costmap stale", dt=dt)
+        x, y = self.state.position.x, self.state.position.y
+        yaw = geometry.yaw_of(self.state.orientation.as_array())
+        goal = self.goal
+        if goal.point is not None:
+            dx, dy = goal.point.x - x, goal.point.y - y
+            distance = math.hypot(dx, dy)
+            if distance < goal.tolerance:
+                return self._stop(stamp, "goal reached", "goal_reached", dt, urgent=False)
+            goal_dir = math.atan2(dy, dx) - yaw
+        else:
+            distance = None
+            goal_dir = goal.heading - yaw
+        goal_dir = math.atan2(math.sin(goal_dir), math.cos(goal_dir))
+        choice = self._choose(x, y, yaw, stamp, goal_dir, distance)
+        if choice is None:
+            self.counters["blocked"] += 1
+            msgs = self._stop(stamp, "every path is blocked", dt=dt)
+            return msgs[:1] + [self._status(stamp, "stopped", "every path is blocked", distance)]
+        path, mean_cost, free = choice
+        v_cmd, w_cmd = self._pursue(path, mean_cost, distance)
+        v = self.v.step(v_cmd, dt)
+        w = self.w.step(w_cmd, dt)
+        self.status = ("driving", "")
+        odom_path = np.column_stack([*_to_odom((x, y, yaw), path[:, 0], path[:, 1]),
+                                     np.zeros(len(path))])
+        return [self._cmd(stamp, v, w),
+                m.Path(header=m.Header(stamp=stamp, frame_id="odom"), poses=odom_path,
+                       cost=float(mean_cost)),
+                self._status(stamp, "driving", "", distance, free)]
+
+    def _choose(self, x, y, yaw, stamp, goal_dir, distance):
+        s = self.s
+        decay = int(s.decay_time * 1e9)
+        for scale, rng in SCALES:
+            pts = self.paths * scale
+            n_pts = max(2, int(pts.shape[1] * rng))
+            if distance is not None:     # no need to look past the goal
+                n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
+            pts = pts[:, :n_pts]
+            # the swept footprint: lateral offsets across each path point's direction
+            d = np.diff(np.concatenate([np.zeros((len(pts), 1, 2)), pts], axis=1), axis=1)
+            nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+            nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
+            foot = pts[:, :, None, :] + nrm[:, :, None, :] * self._lateral[None, None, :, None]
+            fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
+            blocked = self.obstacle.read(fx, fy, stamp, decay, default=0.0) > 0.5
+            free = ~blocked.any(axis=(1, 2))
+            if not free.any():
+                continue
+            cost = self.cost.read(fx, fy, stamp, decay, default=s.unknown_cost).mean(axis=(1, 2))
+            end = pts[:, -1]
+            end_dir = np.arctan2(end[:, 1], end[:, 0])
+            turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
+            score = s.comfort_weight * cost + s.dir_weight * turn
+            score[~free] = np.inf
+            best = int(np.argmin(score))
+            return pts[best], float(cost[best]), int(free.sum())
+        return None
+
+    def _pursue(self, path: np.ndarray, mean_cost: float, distance):
+        s = self.s
+        look = min(len(path) - 1, max(3, int(round((0.6 + 0.5 * abs(self.v.value)) / 0.1))))
+        lx, ly = path[look]
+        heading = math.atan2(ly, lx)
+        speed = s.max_speed - (s.max_speed - s.min_speed) * min(1.0, mean_cost)
+        if distance is not None:
+            speed = min(speed, math.sqrt(2 * 0.5 * s.max_accel * max(distance - 0.1, 0.0)))
+        if abs(heading) > math.radians(50):        # turn toward it first
+            return 0.0, math.copysign(s.max_yaw_rate * 0.6, heading)
+        speed *= max(0.3, math.cos(heading))
+        curvature = 2 * ly / max(lx * lx + ly * ly, 1e-6)
+        w = float(np.clip(speed * curvature, -s.max_yaw_rate, s.max_yaw_rate))
+        return speed, w
+
+    # --- messages -------------------------------------------------------------------------
+
+    def _cmd(self, stamp: int, v: float, w: float) -> m.TwistStamped:
+        return m.TwistStamped(header=m.Header(stamp=stamp, frame_id="base_link"),
+                              twist=m.Twist(linear=m.Vector3(x=v), angular=m.Vector3(z=w)))
+
+    def _status(self, stamp, state, reason, distance=None, free=0) -> m.PlannerStatus:
+        if distance is None and self.goal is not None and self.goal.point is not None \
+                and self.state is not None:
+            distance = math.hypot(self.goal.point.x - self.state.position.x,
+                                  self.goal.point.y - self.state.position.y)
+        return m.PlannerStatus(header=m.Header(stamp=stamp, frame_id="odom"), state=state,
+                               reason=reason, distance_to_goal=distance, free_paths=free)
+
+
+def _to_odom(pose, bx, by):
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    bx, by = np.asarray(bx, float), np.asarray(by, float)
+    return x + c * bx - s * by, y + s * bx + c * by

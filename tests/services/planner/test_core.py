@@ -1,0 +1,224 @@
+"""The planner core on synthetic worlds: a point-mass chair that follows cmd_vel exactly,
+costmaps cut from a cost field, points from a height field."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.planner.config import PlannerSettings
+from services.planner.core import PlannerCore
+from shared import geometry
+from shared import messages as m
+
+GX = (np.arange(80) + 0.5) * 0.1
+GY = -4 + (np.arange(80) + 0.5) * 0.1
+
+
+class World:
+    def __init__(self, cost=lambda x, y: np.full(x.shape, 0.1), height=None,
+                 core: PlannerCore | None = None):
+        self.cost, self.height = cost, height
+        self.core = core or PlannerCore()
+        self.x = self.y = self.yaw = 0.0
+        self.v = self.w = 0.0
+        self.t = 0
+        self.trajectory, self.cmds, self.statuses = [], [], []
+        self.costmaps = True
+
+    def goal(self, x=None, y=None, heading=None, frame="odom"):
+        self.core.on_goal(m.Goal(header=m.Header(stamp=self.t, frame_id=frame),
+                                 point=m.Point2D(x=x, y=y) if x is not None else None,
+                                 heading=heading))
+
+    def _to_world(self, bx, by):
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return self.x + c * bx - s * by, self.y + s * bx + c * by
+
+    def costmap(self) -> m.Costmap:
+        bx, by = np.meshgrid(GX, GY)
+        cost = self.cost(*self._to_world(bx, by)).astype(np.float32)
+        cost[:, :10] = np.nan                          # the camera does not see under the chair
+        return m.Costmap(header=m.Header(stamp=self.t, frame_id="base_link"), resolution=0.1,
+                         origin_x=0.0, origin_y=-4.0, cost=cost, backend="test")
+
+    def step(self, seconds: float) -> "World":
+        for _ in range(int(seconds * 200)):
+            st = m.VehicleState(
+                header=m.Header(stamp=self.t, frame_id="odom"),
+                position=m.Vector3(x=self.x, y=self.y),
+                orientation=m.Quaternion.from_array(geometry.rpy_to_quat(0, 0, self.yaw)),
+                angular_velocity=m.Vector3(z=self.w), linear_acceleration=m.Vector3())
+            for o in self.core.on_state(st):
+                if isinstance(o, m.TwistStamped):
+                    self.v, self.w = o.twist.linear.x, o.twist.angular.z
+                    self.cmds.append((self.t, self.v, self.w))
+                elif isinstance(o, m.PlannerStatus):
+                    self.statuses.append(o)
+            if self.t % 200_000_000 == 0 and self.costmaps:
+                self.core.on_costmap(self.costmap())
+            if self.t % 100_000_000 == 0 and self.height is not None:
+                px, py = np.meshgrid(np.arange(0.3, 6, 0.1), np.arange(-3, 3.01, 0.1))
+                px, py = px.ravel(), py.ravel()
+                pz = self.height(*self._to_world(px, py))
+                self.core.on_points(m.PointCloud(header=m.Header(stamp=self.t), points=np.column_stack(
+                    [px, py, pz]).astype(np.float32)))
+            dt = 0.005
+            self.yaw += self.w * dt
+            self.x += self.v * math.cos(self.yaw) * dt
+            self.y += self.v * math.sin(self.yaw) * dt
+            self.t += 5_000_000
+            self.trajectory.append((self.x, self.y))
+        return self
+
+    @property
+    def state(self) -> str:
+        return self.statuses[-1].state if self.statuses else ""
+
+
+def test_straight_when_the_cost_is_uniform():
+    w = World()
+    w.goal(8.0, 0.0)
+    w.step(20)
+    assert w.state == "goal_reached"
+    assert abs(w.x - 8.0) < 0.3 and max(abs(y) for _, y in w.trajectory) < 0.01
+
+
+def test_around_a_costly_patch_when_a_cheap_way_exists():
+    w = World(cost=lambda x, y: np.where((x > 3) & (x < 5.5) & (np.abs(y) < 1.2), 1.0, 0.05))
+    w.goal(8.0, 0.0)
+    w.step(30)
+    assert w.state == "goal_reached"
+    on_patch = [(x, y) for x, y in w.trajectory if 3 < x < 5.5 and abs(y) < 1.2 - 0.35]
+    assert not on_patch
+
+
+def test_never_crosses_an_obstacle():
+    wall = lambda x, y: np.where((x > 3.5) & (x < 3.8) & (y < 1.0), 0.4, 0.0)   # noqa: E731
+    w = World(height=wall)
+    w.goal(8.0, 0.0)
+    w.step(40)
+    assert w.state == "goal_reached"
+    half = 0.35
+    assert all(not (3.5 - half < x < 3.8 + half and y < 1.0 + half) for x, y in w.trajectory)
+
+
+def test_a_curb_is_an_obstacle_whatever_the_costs_say():
+    curb = lambda x, y: np.where(y > 1.0, 0.12, 0.0)   # noqa: E731  lower than 0.15, a step
+    w = World(height=curb)
+    w.goal(6.0, 3.0)
+    w.step(20)
+    assert max(y for _, y in w.trajectory) < 1.0 - 0.3   # never onto the step
+    assert w.x > 3.0                                      # but along it, toward the goal
+
+
+def test_stops_when_every_path_is_blocked_and_says_so():
+    box = lambda x, y: np.where(np.hypot(x, y) > 0.8, 0.5, 0.0)   # noqa: E731  walls all round
+    w = World(height=box)
+    w.goal(8.0, 0.0)
+    w.step(5)
+    assert w.state == "stopped" and w.statuses[-1].reason == "every path is blocked"
+    assert abs(w.v) < 0.01 and w.core.counters["blocked"] > 0
+    assert math.hypot(w.x, w.y) < 0.8
+
+
+def test_stops_on_stale_data_and_resumes():
+    w = World()
+    w.goal(20.0, 0.0)
+    w.step(4)
+    assert w.state == "driving" and w.v > 0.5
+    w.costmaps = False
+    w.step(2)
+    assert w.state == "stopped" and w.statuses[-1].reason == "costmap stale" and abs(w.v) < 0.01
+    w.costmaps = True
+    w.step(3)
+    assert w.state == "driving" and w.v > 0.3
+
+
+def test_stale_state_stops_it():
+    core = PlannerCore()
+    w = World(core=core)
+    w.goal(20.0, 0.0)
+    w.step(3)
+    late = w.costmap()
+    late.header.stamp = w.t + 500_000_000          # a costmap 0.5 s after the last state
+    out = core.on_costmap(late)
+    assert out and out[-1].state == "stopped" and out[-1].reason == "state stale"
+
+
+def test_no_goal_and_estop_stop_it_and_it_resumes():
+    w = World()
+    w.step(1)
+    assert w.state == "idle" and w.statuses[-1].reason == "no goal" and abs(w.v) < 0.01
+    w.goal(20.0, 0.0)
+    w.step(3)
+    assert w.state == "driving"
+    w.core.on_estop(m.EStop(header=m.Header(stamp=w.t), engaged=True))
+    w.step(2)
+    assert w.statuses[-1].reason == "estop engaged" and abs(w.v) < 0.01
+    w.core.on_estop(m.EStop(header=m.Header(stamp=w.t), engaged=False))
+    w.step(2)
+    assert w.state == "driving"
+
+
+def test_commands_respect_the_acceleration_and_jerk_limits():
+    s = PlannerSettings()
+    w = World(cost=lambda x, y: np.where((x > 3) & (x < 5.5) & (np.abs(y) < 1.2), 1.0, 0.05))
+    w.goal(8.0, 1.5)
+    w.step(30)
+    t = np.array([c[0] for c in w.cmds]) * 1e-9
+    for k, (a_max, j_max) in ((1, (s.max_accel, s.max_jerk)), (2, (s.max_yaw_accel,
+                                                                   s.max_yaw_jerk))):
+        v = np.array([c[k] for c in w.cmds])
+        a = np.diff(v) / np.diff(t)
+        j = np.diff(a) / np.diff(t[1:])
+        assert np.abs(a).max() <= a_max + 1e-6 and np.abs(j).max() <= j_max + 1e-6
+    assert max(abs(c[1]) for c in w.cmds) <= s.max_speed + 1e-9
+
+
+def test_slower_on_costlier_ground():
+    def speed(cost):
+        w = World(cost=lambda x, y: np.full(x.shape, cost))
+        w.goal(30.0, 0.0)
+        return w.step(8).v
+    assert speed(0.8) < 0.6 * speed(0.05)
+
+
+def test_memory_keeps_a_patch_out_of_view_and_lets_it_decay():
+    core = PlannerCore(PlannerSettings(decay_time=6.0))
+    w = World(cost=lambda x, y: np.where((x > 2) & (x < 3), 0.9, 0.1), core=core)
+    w.goal(30.0, 0.0)
+    while w.x < 3.5:                              # until the chair has passed x = 3
+        w.step(0.25)
+    seen = core.cost.read(np.array([2.5]), np.array([0.0]), w.t, int(6e9))
+    assert seen[0] == pytest.approx(0.9)          # behind, out of the camera's view, remembered
+    gone = core.cost.read(np.array([2.5]), np.array([0.0]), w.t + int(6e9), int(6e9))
+    assert np.isnan(gone[0])
+
+
+def test_bad_costmaps_and_goals_are_refused_and_counted():
+    core = PlannerCore()
+    w = World(core=core)
+    w.goal(8.0, 0.0)
+    w.step(1)
+    bad = w.costmap()
+    bad.cost = np.full((80, 80), 5.0, np.float32)
+    assert core.on_costmap(bad) == []
+    wrong_frame = w.costmap()
+    wrong_frame.header.frame_id = "odom"
+    core.on_costmap(wrong_frame)
+    assert core.counters["costmaps_refused"] == 2
+    core.on_goal(m.Goal(header=m.Header(stamp=0), point=m.Point2D(x=1e9, y=0)))
+    assert core.counters["goals_refused"] == 1 and core.goal.point.x == 8.0
+
+
+def test_heading_goals_and_joystick_directions():
+    w = World()
+    w.goal(heading=math.pi / 2)                   # north, in odom
+    w.step(8)
+    assert w.state == "driving" and w.y > 2.0 and abs(w.x) < 2.0
+    w.goal(heading=-math.pi / 2, frame="base_link")   # joystick: to the right of the chair now
+    w.step(10)
+    assert w.x > 2.0
