@@ -34,7 +34,6 @@ from services.planner.config import PlannerSettings
 from shared import geometry
 from shared import messages as m
 
-STEP_RADIUS = 0.2
 SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
 
 
@@ -151,6 +150,7 @@ class PlannerCore:
         self.paths, self.path_meta = make_library(s.path_length)
         half = s.vehicle_width / 2 + s.margin
         self._lateral = np.arange(-half, half + 1e-9, s.resolution)
+        self._footprints: dict[float, np.ndarray] = {}
         self._states: list[m.VehicleState] = []
         self.state: m.VehicleState | None = None
         self.goal: m.Goal | None = None
@@ -228,20 +228,30 @@ class PlannerCore:
         ok = (c >= 0) & (c < n) & (r >= 0) & (r < n)
         cell = r[ok] * n + c[ok]
         z = pts[ok, 2]
+        count = np.bincount(cell, minlength=n * n)
+        seen = (count > 0).reshape(n, n)
+        mean = (np.bincount(cell, z, minlength=n * n) / np.maximum(count, 1)).reshape(n, n)
         top = np.full(n * n, -np.inf)
-        low = np.full(n * n, np.inf)
         np.maximum.at(top, cell, z)
-        np.minimum.at(low, cell, z)
-        top, low = top.reshape(n, n), low.reshape(n, n)
-        k = int(round(STEP_RADIUS / res))
-        pt, pl = np.pad(top, k, constant_values=-np.inf), np.pad(low, k, constant_values=np.inf)
-        span = range(2 * k + 1)
-        near_top = np.max([pt[i:i + n, j:j + n] for i in span for j in span], axis=0)
-        near_low = np.min([pl[i:i + n, j:j + n] for i in span for j in span], axis=0)
-        ground = np.median(z[np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5]) if np.any(
-            np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5) else 0.0
-        seen = np.isfinite(top)
-        blocked = (near_top - near_low > self.s.max_step) | (top - ground > self.s.obstacle_height)
+        top = top.reshape(n, n)
+        # a step: a neighbouring cell (8-neighbourhood) whose mean height differs by more than
+        # max_step; a ramp's slope over one cell stays far below it, a curb does not
+        m_in = np.where(seen, mean, np.nan)
+        padded = np.pad(m_in, 1, constant_values=np.nan)
+        step = np.zeros((n, n))
+        with np.errstate(invalid="ignore"):
+            for i in range(3):
+                for j in range(3):
+                    if i == 1 and j == 1:
+                        continue
+                    diff = np.abs(padded[i:i + n, j:j + n] - m_in)
+                    step = np.fmax(step, np.nan_to_num(diff, nan=0.0))
+        near = np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5
+        ground = float(np.percentile(z[near], 10)) if near.any() else 0.0   # the ground the chair is on
+        blocked = (step > self.s.max_step) | (top - ground > self.s.obstacle_height)
+        # grown by one cell, so that a path's samples cannot slip through a thin obstacle
+        grown = np.pad(blocked, 1)
+        blocked = np.max([grown[i:i + n, j:j + n] for i in range(3) for j in range(3)], axis=0)
         rows, cols = np.nonzero(seen)
         bx = (cols - n // 2 + 0.5) * res
         by = (rows - n // 2 + 0.5) * res
@@ -323,12 +333,9 @@ class PlannerCore:
             if distance is not None:     # no need to look past the goal
                 n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
             pts = pts[:, :n_pts]
-            # the swept footprint: lateral offsets across each path point's direction
-            d = np.diff(np.concatenate([np.zeros((len(pts), 1, 2)), pts], axis=1), axis=1)
-            nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-            nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
-            foot = pts[:, :, None, :] + nrm[:, :, None, :] * self._lateral[None, None, :, None]
+            foot = self._footprint(scale)[:, :n_pts]
             fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
+            fx, fy = fx.astype(np.float32), fy.astype(np.float32)
             blocked = self.obstacle.read(fx, fy, stamp, decay, default=0.0) > 0.5
             free = ~blocked.any(axis=(1, 2))
             if not free.any():
@@ -342,6 +349,19 @@ class PlannerCore:
             best = int(np.argmin(score))
             return pts[best], float(cost[best]), int(free.sum())
         return None
+
+    def _footprint(self, scale: float) -> np.ndarray:
+        """The swept footprint of every path at a scale (paths x points x lateral x 2),
+        in base_link: built once, it only moves with the chair."""
+        foot = self._footprints.get(scale)
+        if foot is None:
+            pts = self.paths * scale
+            d = np.diff(np.concatenate([np.zeros((len(pts), 1, 2)), pts], axis=1), axis=1)
+            nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+            nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
+            foot = pts[:, :, None, :] + nrm[:, :, None, :] * self._lateral[None, None, :, None]
+            self._footprints[scale] = foot
+        return foot
 
     def _pursue(self, path: np.ndarray, mean_cost: float, distance):
         s = self.s

@@ -60,7 +60,7 @@ class World:
         """Ground elevation without texture: region elevations, ramps rising linearly."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         idx = self.region_at(x, y) if idx is None else idx
-        out = self._flat_elevation[idx]
+        out = np.array(self._flat_elevation[idx], dtype=float)   # a copy, 0-d for one point
         for i in self._ramps:
             mask = idx == i
             if not mask.any():

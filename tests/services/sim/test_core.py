@@ -114,7 +114,7 @@ def test_a_curb_stops_the_chair_and_a_ramp_lets_it_pass():
     assert any(g.blocked for g in out if isinstance(g, m.GroundTruth))
     ramp = {"id": "ramp", "terrain": "ramp", "rect": [8, 0, 10, 6], "elevation": 0.0,
             "elevation_to": 0.12}
-    core = SimCore(lanes(ramp, curb), CFG, seed=0, render=False)
+    core = SimCore(lanes(ramp, curb), CFG, seed=0)       # with the camera: it renders on the ramp
     out = drive(core, 20.0)
     assert core.x > 15.0 and core.counters["curb_contacts"] == 0
     assert core.z == pytest.approx(0.12, abs=0.03)

@@ -1,0 +1,79 @@
+"""Planner cycle time on one core: fuse an 8 m x 8 m costmap at 0.1 m, score the library,
+command.  The baseline in the same run is the cycle without fusion (scoring alone).
+
+    python -m bench.planner [--cycles 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from services.planner.core import PlannerCore  # noqa: E402
+from shared import geometry  # noqa: E402
+from shared import messages as m  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cycles", type=int, default=300)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    core = PlannerCore()
+    rng = np.random.default_rng(0)
+    core.on_goal(m.Goal(header=m.Header(stamp=0, frame_id="odom"), point=m.Point2D(x=50, y=3)))
+    px, py = np.meshgrid(np.arange(0.3, 6, 0.1), np.arange(-3, 3.01, 0.1))
+    period = 50_000_000
+    full, scoring = [], []
+    x = 0.0
+    for i in range(args.cycles + 20):
+        t = (i + 1) * period
+        x += 0.05
+        st = m.VehicleState(header=m.Header(stamp=t, frame_id="odom"),
+                            position=m.Vector3(x=x, y=0.1 * math.sin(i / 20)),
+                            orientation=m.Quaternion.from_array(geometry.rpy_to_quat(0, 0, 0.05)),
+                            angular_velocity=m.Vector3(), linear_acceleration=m.Vector3())
+        cost = rng.random((80, 80)).astype(np.float32)
+        cost[:, :10] = np.nan
+        cm = m.Costmap(header=m.Header(stamp=t, frame_id="base_link"), resolution=0.1,
+                       origin_x=0, origin_y=-4, cost=cost, backend="bench")
+        pts = m.PointCloud(header=m.Header(stamp=t), points=np.column_stack(
+            [px.ravel(), py.ravel(), rng.normal(0, 0.005, px.size)]).astype(np.float32))
+        core._states.append(st)
+        t0 = time.perf_counter()
+        core.on_costmap(cm)
+        if i % 2 == 0:
+            core.on_points(pts)
+        out = core.on_state(st)
+        t1 = time.perf_counter()
+        core._next_cycle = t + period        # time a scoring-only cycle on the same state
+        st2 = st.model_copy(update={"header": m.Header(stamp=t + period, frame_id="odom")})
+        t2 = time.perf_counter()
+        core.on_state(st2)
+        t3 = time.perf_counter()
+        core._next_cycle = t + period
+        if i >= 20:
+            assert any(isinstance(o, m.TwistStamped) for o in out)
+            full.append((t1 - t0) * 1e3)
+            scoring.append((t3 - t2) * 1e3)
+    full, scoring = np.array(full), np.array(scoring)
+    print(f"bench/planner: {args.cycles} cycles, one core, {len(core.paths)} paths, "
+          f"8 x 8 m costmap at 0.1 m, 16 x 16 m memory")
+    print(f"  fuse + points + score + command: p50 {np.percentile(full, 50):.2f} ms, "
+          f"p99 {np.percentile(full, 99):.2f} ms (target p99 <= 10 ms)")
+    print(f"  score + command alone:           p50 {np.percentile(scoring, 50):.2f} ms, "
+          f"p99 {np.percentile(scoring, 99):.2f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
