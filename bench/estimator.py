@@ -10,26 +10,23 @@ run is the IMU rate itself (real time); the target is 50x real time.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np
 
-import numpy as np  # noqa: E402
+from bench import pin_one_core
 
-from services.estimator.core import EstimatorCore  # noqa: E402
-from services.estimator.synthetic import Ride  # noqa: E402
-from shared import messages as m  # noqa: E402
+from services.estimator.core import EstimatorCore
+from services.estimator.synthetic import Ride
+from shared import messages as m
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    pin_one_core()
     ride = Ride(seconds=args.seconds, accel_noise=0.05, gyro_noise=0.005)
     messages = ride.messages()
     core = EstimatorCore()

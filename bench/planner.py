@@ -8,26 +8,23 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np
 
-import numpy as np  # noqa: E402
+from bench import pin_one_core
 
-from services.planner.core import PlannerCore  # noqa: E402
-from shared import geometry  # noqa: E402
-from shared import messages as m  # noqa: E402
+from services.planner.core import PlannerCore
+from shared import geometry
+from shared import messages as m
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=300)
     args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    pin_one_core()
     core = PlannerCore()
     rng = np.random.default_rng(0)
     core.on_goal(m.Goal(header=m.Header(stamp=0, frame_id="odom"), point=m.Point2D(x=50, y=3)))

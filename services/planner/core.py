@@ -160,7 +160,6 @@ class PlannerCore:
         self.v = Smoother(s.max_accel, s.max_jerk)
         self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
         self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0}
-        self.status = ("idle", "no goal")
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -283,7 +282,6 @@ class PlannerCore:
         """Slow to a stop: briskly (``stop_accel``) for safety, smoothly otherwise."""
         v = self.v.step(0.0, dt, self.s.stop_accel if urgent else None)
         w = self.w.step(0.0, dt)
-        self.status = (state, reason)
         return [self._cmd(stamp, v, w), self._status(stamp, state, reason)]
 
     def _cycle(self, stamp: int, dt: float) -> list[m.Message]:
@@ -316,7 +314,6 @@ class PlannerCore:
         v_cmd, w_cmd = self._pursue(path, mean_cost, distance)
         v = self.v.step(v_cmd, dt)
         w = self.w.step(w_cmd, dt)
-        self.status = ("driving", "")
         odom_path = np.column_stack([*_to_odom((x, y, yaw), path[:, 0], path[:, 1]),
                                      np.zeros(len(path))])
         return [self._cmd(stamp, v, w),

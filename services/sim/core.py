@@ -109,7 +109,6 @@ class SimCore:
         self.blocked = False
         self.counters = {"cmd_refused": 0, "cmd_timeouts": 0, "curb_contacts": 0}
         self.trajectory: list[tuple[float, float]] = [(x, y)]
-        self._seq = {}
 
     # --- commands -------------------------------------------------------------------------
 
@@ -313,13 +312,11 @@ class SimCore:
         return m.PointCloud(header=self._header("base_link"), points=base.astype(np.float32))
 
     def _image(self) -> m.Image:
-        ground = float(self.world.elevation(self.x, self.y))
-        pose = pose_matrix(self.x, self.y, self.z, self.roll, self.pitch, self.yaw)
-        pixels = self.renderer.render(pose, ground)
-        return m.Image.from_array(self._header("camera_optical"), pixels, "rgb8",
+        return m.Image.from_array(self._header("camera_optical"), self.render_now(), "rgb8",
                                   jpeg_quality=self.jpeg_quality)
 
     def render_now(self) -> np.ndarray:
+        """The camera frame at the current pose (RGB), on the ground the chair stands on."""
         ground = float(self.world.elevation(self.x, self.y))
         return self.renderer.render(pose_matrix(self.x, self.y, self.z, self.roll, self.pitch,
                                                 self.yaw), ground)

@@ -203,6 +203,11 @@ class TerrainCore:
         if self._pending is not None:
             self._pending.on_points(msg)
 
+    @property
+    def serving(self) -> Backend:
+        """The backend of the next frame (the one a pending swap brings, if any)."""
+        return self._pending or self.backend
+
     def swap(self, backend: Backend) -> None:
         """Serve ``backend`` from the next frame on (safe to call from another thread)."""
         if self._points is not None:

@@ -55,8 +55,7 @@ class TerrainNode:
         self._costmap.put(costmap)
 
     def _reply(self, header: m.Header) -> m.BackendReply:
-        current = self.core._pending or self.core.backend
-        return m.BackendReply(header=header, current=current.name, available=list(BACKENDS),
+        return m.BackendReply(header=header, current=self.core.serving.name, available=list(BACKENDS),
                               model_ids={n: b.model_id for n, b in self.loaded.items()})
 
     def _backend(self, req: m.BackendRequest) -> m.BackendReply:
