@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),
     "export": ("services.tools.export", "convert a recording (foxglove: well-known schemas)"),
-    "demo": ("services.demo", "run router, sim and estimator together and report ride comfort"),
+    "demo": ("services.demo", "the whole stack on a paper scene, to the goal, with ride comfort"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),
     "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),
     "echo": ("services.tools.echo", "print the messages on a key, decoded"),
