@@ -36,7 +36,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         with Bus(cfg, "goal-cli", stats=False, wait_s=3.0) as bus:
             pub = bus.publisher("goal", block=True)
-            time.sleep(0.5)      # let the planner's subscription reach us
+            deadline = time.monotonic() + 3.0
+            while not pub.matched and time.monotonic() < deadline:   # wait for the planner
+                time.sleep(0.05)
+            if not pub.matched:
+                print("rca goal: no planner is listening on the goal key")
+                return 1
             pub.put(goal)
             time.sleep(0.2)
     except ConnectionError as exc:

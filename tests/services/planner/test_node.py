@@ -36,6 +36,7 @@ def test_the_stack_drives_to_the_goal_without_touching_a_curb(endpoint, tmp_path
                                                  "--connect", endpoint, "--log-level", "WARNING"]))
             assert wait_until(lambda: any(s.state == "idle" for s in status), 20)  # no goal yet
             goal = bus.publisher("goal")
+            assert wait_until(lambda: goal.matched, 10)      # the planner hears it
             goal.put(m.Goal(header=m.Header(stamp=0, frame_id="odom"),
                             point=m.Point2D(x=12.0, y=2.0)))
             assert wait_until(lambda: any(s.state == "goal_reached" for s in status), 60)

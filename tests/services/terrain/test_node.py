@@ -76,13 +76,24 @@ def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
             assert wait_until(lambda: len(costmaps) > n1 + 2, 5)
 
             # garbage and a mismatched frame: counted, and serving goes on
-            # (one at a time: with keep=1 a newer frame may replace one not yet decoded)
-            bus.session.put(bus.keys["sensors/camera/image"], b"\x00\x01 not an image")
-            assert wait_until(lambda: any(s.keys.get("sensors/camera/image", m.KeyStats())
-                                          .decode_errors >= 1 for s in stats), 10)
+            # with keep=1 a newer camera frame may replace one not yet decoded (load shedding),
+            # so each bad frame is sent until the service reports it
+            def until(send, counted, timeout=15.0):
+                deadline = time.monotonic() + timeout
+                while time.monotonic() < deadline:
+                    send()
+                    if wait_until(counted, 0.5):
+                        return True
+                return False
+
+            assert until(lambda: bus.session.put(bus.keys["sensors/camera/image"],
+                                                 b"\x00\x01 not an image"),
+                         lambda: any(s.keys.get("sensors/camera/image", m.KeyStats())
+                                     .decode_errors >= 1 for s in stats))
             small = m.Image.from_array(m.Header(stamp=1), np.zeros((48, 64, 3), np.uint8))
-            bus.publisher("sensors/camera/image").put(small)
-            assert wait_until(lambda: any(s.counters.get("bad_frames", 0) >= 1 for s in stats), 10)
+            image_pub = bus.publisher("sensors/camera/image")
+            assert until(lambda: image_pub.put(small),
+                         lambda: any(s.counters.get("bad_frames", 0) >= 1 for s in stats))
             n2 = len(costmaps)
             assert wait_until(lambda: len(costmaps) > n2 + 2, 5)
 
