@@ -70,9 +70,10 @@ def bare(items, path: Path) -> float:
     return time.perf_counter() - t0
 
 
-def recorded(items, out_dir: Path, speed: float | None):
+def recorded(items, out_dir: Path, speed: float | None, queue_mb: float = 256):
     cfg = load_config(env={})
     cfg.zenoh.mode, cfg.zenoh.connect, cfg.zenoh.listen = "peer", [], []
+    cfg.sections["recorder"] = {"queue_mb": queue_mb}
     with Bus(cfg, "bench-recorder", stats=False) as bus:
         node = RecorderNode(bus, cfg, str(out_dir))
         node._start()
@@ -106,7 +107,9 @@ def main() -> int:
         print(f"  bare mcap writer:     {total / base:7.1f} MB/s")
         for label, speed in [("1x real time", 1.0), ("10x real time", 10.0),
                              ("as fast as it goes", None)]:
-            wall, drops = recorded(items, tmp / label.replace(" ", "_"), speed)
+            # as fast as it goes: a queue that holds everything, to measure the writer alone
+            queue_mb = 256 if speed else 2 * total
+            wall, drops = recorded(items, tmp / label.replace(" ", "_"), speed, queue_mb)
             rate = total / wall
             extra = f", {rate / (total / base):.2f} of the bare writer" if speed is None else ""
             offered = f"{total * speed / args.seconds:6.1f} MB/s" if speed else "all at once"
