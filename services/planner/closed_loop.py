@@ -57,7 +57,6 @@ def drive(scene: Scenario, backend: str = "geometric", seed: int = 0, limit_s: f
             out: list[m.Message] = []
             if isinstance(msg, m.Imu):
                 out = est.on_imu(msg)
-                a, w = msg.linear_acceleration, msg.angular_velocity
             elif isinstance(msg, m.Odometry):
                 out = est.on_odom(msg)
             elif isinstance(msg, m.PointCloud):

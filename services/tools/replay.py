@@ -8,7 +8,6 @@ messages are not replayed.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
 from shared.service import add_bus_arguments, config_from_args, setup_logging
