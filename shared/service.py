@@ -51,6 +51,16 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     return cfg
 
 
+def tool_config(args: argparse.Namespace, prog: str) -> VehicleConfig:
+    """Logging and the config for a command-line tool; a bad config exits 2 with its reason."""
+    setup_logging(args.log_level)
+    try:
+        return config_from_args(args)
+    except (ConfigError, ValueError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 def setup_logging(level: str) -> None:
     logging.basicConfig(level=level, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")

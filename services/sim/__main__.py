@@ -31,11 +31,10 @@ def run(args: argparse.Namespace) -> int:
     from services.sim import scenario as scenarios
     from services.sim.core import SimCore
     from shared.config import ConfigError
-    from shared.service import config_from_args, setup_logging
+    from shared.service import tool_config
 
-    setup_logging(args.log_level)
+    cfg = tool_config(args, "rca sim")
     try:
-        cfg = config_from_args(args)
         scene = scenarios.load(args.scenario)
     except (ConfigError, ValueError) as exc:
         print(f"rca sim: {exc}", file=sys.stderr)

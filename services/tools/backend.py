@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from shared import messages as m
-from shared.service import add_bus_arguments, config_from_args, setup_logging
+from shared.service import add_bus_arguments, tool_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -16,8 +16,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from shared.bus import Bus, RequestError
-    setup_logging(args.log_level)
-    cfg = config_from_args(args)
+    cfg = tool_config(args, "rca backend")
     req = m.BackendRequest(header=m.Header(stamp=0), op="set" if args.name else "get",
                            backend=args.name, model=args.model)
     try:

@@ -11,8 +11,7 @@ import queue
 
 from shared.bus import Bus
 from shared.codec import jsonable
-from shared.config import ConfigError
-from shared.service import add_bus_arguments, config_from_args, setup_logging
+from shared.service import add_bus_arguments, tool_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -24,12 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    setup_logging(args.log_level)
-    try:
-        cfg = config_from_args(args)
-    except (ConfigError, ValueError) as exc:
-        print(f"rca echo: {exc}")
-        return 2
+    cfg = tool_config(args, "rca echo")
     inbox: queue.Queue = queue.Queue()
     seen = 0
     try:

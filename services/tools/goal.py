@@ -8,7 +8,7 @@ import math
 import time
 
 from shared import messages as m
-from shared.service import add_bus_arguments, config_from_args, setup_logging
+from shared.service import add_bus_arguments, tool_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -25,8 +25,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.cancel and (len(args.xy) == 2) == (args.heading is not None):
         print("rca goal: give X Y, or --heading DEG, or --cancel")
         return 2
-    setup_logging(args.log_level)
-    cfg = config_from_args(args)
+    cfg = tool_config(args, "rca goal")
     header = m.Header(stamp=time.time_ns(), frame_id="base_link" if args.relative else "odom")
     goal = m.Goal(header=header, tolerance=args.tolerance,
                   point=m.Point2D(x=args.xy[0], y=args.xy[1]) if len(args.xy) == 2 and

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from shared import messages as m
-from shared.service import add_bus_arguments, config_from_args, setup_logging
+from shared.service import add_bus_arguments, tool_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -31,8 +31,7 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "recover":
         return _recover(args)
     from shared.bus import Bus, RequestError
-    setup_logging(args.log_level)
-    cfg = config_from_args(args)
+    cfg = tool_config(args, "rca record")
     try:
         with Bus(cfg, "record-cli", stats=False, wait_s=3.0) as bus:
             reply = bus.request("recorder/control",

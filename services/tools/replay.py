@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from shared.service import add_bus_arguments, config_from_args, setup_logging
+from shared.service import add_bus_arguments, tool_config
 
 SKIP = ("stats/**", "health/**")
 
@@ -35,8 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from shared.bus import Bus
     from shared.keys import matches
 
-    setup_logging(args.log_level)
-    cfg = config_from_args(args)
+    cfg = tool_config(args, "rca replay")
     rate = 0.0 if args.rate == "max" else float(args.rate)
     wanted = [n for n in map(_names, info(args.files).channels)
               if not any(matches(p, n) for p in SKIP) and any(matches(p, n) for p in args.topics)]
