@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),
     "export": ("services.tools.export", "convert a recording (foxglove: well-known schemas)"),
+    "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
+    "train": ("training.commands.train", "train the RCA and semantic models from recordings"),
     "demo": ("services.demo", "the whole stack on a paper scene, to the goal, with ride comfort"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),
     "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),

@@ -2,6 +2,7 @@
 
     rca sim --scenario scene1_curb_ramp [--speed 2] [--seed 1] [--jpeg 90]
     rca sim --scenario collect --snapshot out/      # PNGs of a camera frame and the map
+    rca sim --scenario collect --record sessions/collect.mcap --jpeg 90   # offline, no bus
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="stop after this much sim time, s (0: run until stopped)")
     parser.add_argument("--snapshot", metavar="DIR",
                         help="write camera.png and map.png after --duration, then exit (no bus)")
+    parser.add_argument("--record", metavar="FILE",
+                        help="drive the scenario's route in lock-step with the estimator and "
+                             "write every key to this MCAP file, as fast as possible (no bus)")
     add_bus_arguments(parser)
 
 
@@ -50,6 +54,20 @@ def run(args: argparse.Namespace) -> int:
         from services.sim.snapshot import write_snapshot
         for path in write_snapshot(make_core(), args.snapshot, args.duration):
             print(path)
+        return 0
+
+    if args.record:
+        from services.sim.offline import record
+        from tqdm import tqdm
+        total = args.duration or None
+        try:
+            with tqdm(total=total, unit="sim s", desc=f"recording {args.scenario}") as bar:
+                n = record(make_core(), args.record, args.duration,
+                           progress=lambda s: bar.update(s - bar.n))
+        except (ValueError, FileExistsError) as exc:
+            print(f"rca sim: {exc}", file=sys.stderr)
+            return 2
+        print(f"{args.record}: {n} messages")
         return 0
 
     from services.sim.node import SimNode

@@ -1,0 +1,90 @@
+"""``rca train``: the RCA method from recorded sessions to ONNX models.
+
+    rca train all SESSIONS... -o models/ [--profile paper|quick] [--device auto]
+    rca train clusters|costs|model|semantic --data DATASET --work WORK
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+STEPS = ("clusters", "costs", "model", "semantic")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default="paper", help="paper (the paper's settings) or quick")
+    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--holdout", default="", help="session held out for the metrics "
+                   "(default: the last one)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="step", required=True, metavar="STEP")
+    p = sub.add_parser("all", help="dataset, clusters, costs, model, semantic, export, report")
+    p.add_argument("sessions", nargs="+", help="recorded MCAP sessions")
+    p.add_argument("-o", "--out", required=True, help="where the models and report go")
+    p.add_argument("--work", help="checkpoints and the dataset (default: OUT/work)")
+    _common(p)
+    for step in STEPS:
+        p = sub.add_parser(step, help=f"run the {step} step on a built dataset")
+        p.add_argument("--data", required=True, help="dataset folder (rca dataset build)")
+        p.add_argument("--work", required=True, help="checkpoints of the steps")
+        _common(p)
+
+
+def settings_of(args):
+    from training.settings import profile, replace
+    return replace(profile(args.profile), seed=args.seed, holdout=args.holdout)
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    from training import dataset as datasets
+    from training.export import ExportError
+    from training.pipeline import Pipeline, _finite
+    from training.sessions import DatasetError
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        s = settings_of(args)
+        if args.step == "all":
+            work = Path(args.work or Path(args.out) / "work")
+            ds = _dataset(args.sessions, work / "dataset", s.dataset, not args.no_progress)
+            pipe = Pipeline(ds, work, s, args.device, not args.no_progress)
+            summary = pipe.all(args.out)
+            print(f"wrote {args.out}/rca.onnx, {args.out}/semantic.onnx and "
+                  f"{args.out}/report.md in {summary['seconds']} s")
+            return 0
+        pipe = Pipeline(datasets.load(args.data), args.work, s, args.device,
+                        not args.no_progress)
+        result = getattr(pipe, args.step)()
+        print(json.dumps(_finite(result["metrics"]), indent=1, default=float))
+        return 0
+    except (DatasetError, ExportError, ValueError) as exc:
+        print(f"rca train: {exc}", file=sys.stderr)
+        return 2
+
+
+def _dataset(sessions, root: Path, settings, progress: bool):
+    """The dataset of ``sessions``, rebuilt unless ``root`` holds it for the same files and
+    settings."""
+    from dataclasses import asdict
+
+    from training import dataset as datasets
+    from training.sessions import DatasetError
+
+    try:
+        ds = datasets.load(root)
+        same = ([s["path"] for s in ds.info["sessions"]] == [str(Path(p)) for p in sessions]
+                and ds.info["settings"] == asdict(settings))
+        if same:
+            return ds
+    except DatasetError:
+        pass
+    return datasets.build(list(sessions), root, settings, progress)

@@ -1,0 +1,334 @@
+"""``rca dataset build``: image patches paired with the vibration they cause (paper steps 1-3).
+
+For each camera frame (one every ``frame_step_s`` of sensor time):
+
+1. the spectrum windows the vehicle drives over *after* the frame are its future
+   footprints; each window's mean position is projected into the undistorted
+   image, ``p_c = K [R|t] p_w`` (``shared.camera``), with the vehicle's full pose
+   at the frame's stamp;
+2. footprints whose heading differs from the vehicle's by more than θ
+   (``max_heading_deg``) are dropped, and of the rest only the closest m
+   (``closest``) are kept; a footprint whose box leaves the image, or that the
+   ground between it and the camera hides, is dropped and counted;
+3. a ``patch_size`` box (256 px, the paper's) is cropped around each and stored
+   resized to ``store_size``; it is paired with the window's amplitude spectrum;
+4. bird's-eye augmentation: a virtual camera straight above the footprint
+   (``bev_height_m``, image up = forward) sees the ground plane through
+   ``p_b = λ K_b H K⁻¹ p_c`` with ``H = R - t nᵀ/d``; the patch of
+   ``bev_ground_m`` around the footprint is warped out of the frame.
+
+The on-disk layout is documented in ``docs/dataset.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shared.camera import PinholeCamera, view_homography
+from shared.spectra import windows_from_states
+from training.sessions import DatasetError, Session, load_session
+
+FORMAT = "rca-dataset/1"
+COLUMNS = ("session", "frame_stamp", "window_start", "window_end", "window_id", "view",
+           "distance_m", "u", "v", "x", "y", "label", "region", "purity", "rms_accel_z")
+
+
+@dataclass
+class DatasetSettings:
+    patch_size: int = 256          # w = h, px of the undistorted image (paper)
+    store_size: int = 64           # stored patch side (the network input or more)
+    frame_step_s: float = 1.0      # one frame per this much sensor time
+    max_heading_deg: float = 30.0  # θ
+    closest: int = 4               # m
+    min_range_m: float = 1.0
+    max_range_m: float = 8.0
+    horizon_s: float = 15.0        # footprints up to this far in the future
+    bev: bool = True
+    bev_height_m: float = 1.0      # virtual camera over the footprint
+    bev_ground_m: float = 1.0      # ground side of a bird's-eye patch
+
+
+@dataclass
+class Drops:
+    behind_or_heading: int = 0
+    outside_image: int = 0
+    hidden: int = 0
+    beyond_closest: int = 0
+    bev_outside_image: int = 0
+
+
+@dataclass
+class Footprint:
+    window: int
+    distance: float
+    uv: np.ndarray
+    base: np.ndarray
+
+
+def footprints(camera: PinholeCamera, r_ob: np.ndarray, p_ob: np.ndarray, yaw: float,
+               centres: np.ndarray, headings: np.ndarray, s: DatasetSettings,
+               drops: Drops) -> list[Footprint]:
+    """The kept footprints of one frame: ``centres`` (k x 3, odom) of the candidate windows,
+    the vehicle's pose ``r_ob``/``p_ob`` at the frame.  Counts what it drops in ``drops``."""
+    if not len(centres):
+        return []
+    base = (np.asarray(centres, float) - p_ob) @ r_ob         # R^T (p_w - p)
+    dist = np.hypot(base[:, 0], base[:, 1])
+    dh = np.abs(np.angle(np.exp(1j * (np.asarray(headings) - yaw))))
+    ok = (base[:, 0] > 0) & (dist >= s.min_range_m) & (dist <= s.max_range_m) \
+        & (dh <= math.radians(s.max_heading_deg))
+    drops.behind_or_heading += int((~ok).sum())
+    uv, depth = camera.project(base)
+    half = s.patch_size / 2
+    kept: list[Footprint] = []
+    for i in np.flatnonzero(ok)[np.argsort(dist[ok], kind="stable")]:
+        u, v = uv[i]
+        if not (depth[i] > 0 and half - 0.5 <= u <= camera.width - half - 0.5
+                and half - 0.5 <= v <= camera.height - half - 0.5):
+            drops.outside_image += 1
+            continue
+        if _hidden(camera.center, base[i], base[dist < dist[i]]):
+            drops.hidden += 1
+            continue
+        if len(kept) == s.closest:
+            drops.beyond_closest += 1
+            continue
+        kept.append(Footprint(int(i), float(dist[i]), uv[i].copy(), base[i].copy()))
+    return kept
+
+
+def _hidden(eye: np.ndarray, target: np.ndarray, between: np.ndarray, lateral: float = 0.5,
+            margin: float = 0.02) -> bool:
+    """Whether ground points nearer than ``target`` (base frame) rise above the sight line."""
+    if not len(between):
+        return False
+    d = target[:2] - eye[:2]
+    span = float(np.hypot(*d))
+    rel = between[:, :2] - eye[:2]
+    along = rel @ d / span
+    across = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / span
+    near = (along > 0) & (along < span) & (across < lateral)
+    sight = eye[2] + (target[2] - eye[2]) * along / span
+    return bool(np.any(between[near, 2] > sight[near] + margin))
+
+
+def crop(image: np.ndarray, uv: np.ndarray, s: DatasetSettings) -> np.ndarray:
+    x0 = int(round(uv[0] - s.patch_size / 2 + 0.5))
+    y0 = int(round(uv[1] - s.patch_size / 2 + 0.5))
+    patch = image[y0:y0 + s.patch_size, x0:x0 + s.patch_size]
+    return cv2.resize(patch, (s.store_size, s.store_size), interpolation=cv2.INTER_AREA)
+
+
+def bev_homography(camera: PinholeCamera, ground_point: np.ndarray, s: DatasetSettings
+                   ) -> np.ndarray:
+    """Pixel homography from the camera to a virtual nadir camera ``bev_height_m`` above
+    ``ground_point`` (base frame) whose ``patch_size`` image spans ``bev_ground_m``:
+    ``K_b H K⁻¹`` with ``H = R - t nᵀ/d`` (``shared.camera.plane_homography``)."""
+    # virtual optical axes in base: x right (-y), y down the image (-x: up = forward), z down
+    r_vb = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    centre_v = np.array([ground_point[0], ground_point[1], ground_point[2] + s.bev_height_m])
+    r = r_vb @ camera.r_cb.T                              # source camera -> virtual camera
+    c = camera.r_cb @ centre_v + camera.t_cb              # virtual centre in source coords
+    t = r @ c
+    up_cam = camera.r_cb @ np.array([0.0, 0.0, 1.0])
+    n = -up_cam                                           # ground normal, away from the camera
+    d = float(n @ (camera.r_cb @ np.array([0, 0, ground_point[2]]) + camera.t_cb))
+    f = s.patch_size * s.bev_height_m / s.bev_ground_m
+    c0 = (s.patch_size - 1) / 2
+    k_b = np.array([[f, 0, c0], [0, f, c0], [0, 0, 1.0]])
+    return view_homography(camera.k, r, t, n, d, k_new=k_b)
+
+
+def bev_patch(image: np.ndarray, camera: PinholeCamera, fp: Footprint, s: DatasetSettings
+              ) -> np.ndarray | None:
+    h = bev_homography(camera, fp.base, s)
+    corners = np.array([[0, 0], [s.patch_size - 1, 0], [0, s.patch_size - 1],
+                        [s.patch_size - 1, s.patch_size - 1]], float)
+    src = cv2.perspectiveTransform(corners.reshape(-1, 1, 2), np.linalg.inv(h)).reshape(-1, 2)
+    if not camera.in_image(src).all():
+        return None
+    warped = cv2.warpPerspective(image, h, (s.patch_size, s.patch_size), flags=cv2.INTER_LINEAR)
+    return cv2.resize(warped, (s.store_size, s.store_size), interpolation=cv2.INTER_AREA)
+
+
+@dataclass
+class Built:
+    patches: np.ndarray
+    spectra: np.ndarray
+    rows: list[dict]
+    drops: Drops = field(default_factory=Drops)
+    frames_used: int = 0
+    windows: int = 0
+
+
+def build_session(session: Session, s: DatasetSettings, progress=None) -> Built:
+    wins = windows_from_states(session.state_messages)
+    if not wins:
+        raise DatasetError(f"{session.path}: no complete spectrum window (256 states in a row)")
+    starts = np.array([w.start_stamp for w in wins], np.int64)
+    ends = np.array([w.end_stamp for w in wins], np.int64)
+    centres = np.array([w.mean_position for w in wins])
+    headings = np.array([w.mean_heading for w in wins])
+    st = session.states
+    rms, labels, regions, purity = [], [], [], []
+    for w in wins:
+        lo, hi = np.searchsorted(st.stamps, [w.start_stamp, w.end_stamp + 1])
+        az = st.accel[lo:hi, 2]
+        rms.append(float(np.sqrt(np.mean((az - az.mean()) ** 2))))
+        label, region, pure = _truth(session, w.start_stamp, w.end_stamp)
+        labels.append(label)
+        regions.append(region)
+        purity.append(pure)
+    out = Built(np.zeros((0, s.store_size, s.store_size, 3), np.uint8),
+                np.zeros((0, len(wins[0].amplitudes)), np.float32), [], windows=len(wins))
+    patches, spectra = [], []
+    next_stamp = None
+    for stamp, image in session.frames:
+        if progress:
+            progress()
+        if next_stamp is not None and stamp < next_stamp:
+            continue
+        next_stamp = stamp + int(s.frame_step_s * 1e9)
+        future = np.flatnonzero((starts > stamp) & (starts < stamp + s.horizon_s * 1e9))
+        r_ob, p_ob = st.pose_at(stamp)
+        yaw = math.atan2(r_ob[1, 0], r_ob[0, 0])
+        kept = footprints(session.camera, r_ob, p_ob, yaw, centres[future], headings[future], s,
+                          out.drops)
+        if not kept:
+            continue
+        pixels = session.camera.undistort_image(np.ascontiguousarray(image.to_rgb()))
+        out.frames_used += 1
+        for fp in kept:
+            wi = int(future[fp.window])
+            views = [("camera", crop(pixels, fp.uv, s))]
+            if s.bev:
+                bev = bev_patch(pixels, session.camera, fp, s)
+                if bev is None:
+                    out.drops.bev_outside_image += 1
+                else:
+                    views.append(("bev", bev))
+            for view, patch in views:
+                patches.append(patch)
+                spectra.append(wins[wi].amplitudes)
+                out.rows.append({
+                    "session": session.name, "frame_stamp": stamp,
+                    "window_start": int(starts[wi]), "window_end": int(ends[wi]),
+                    "window_id": f"{session.name}:{wi}", "view": view,
+                    "distance_m": round(fp.distance, 3), "u": round(float(fp.uv[0]), 1),
+                    "v": round(float(fp.uv[1]), 1), "x": round(float(centres[wi, 0]), 3),
+                    "y": round(float(centres[wi, 1]), 3), "label": labels[wi],
+                    "region": regions[wi], "purity": round(purity[wi], 3),
+                    "rms_accel_z": round(rms[wi], 5)})
+    if patches:
+        out.patches = np.stack(patches)
+        out.spectra = np.stack(spectra).astype(np.float32)
+    return out
+
+
+def _truth(session: Session, start: int, end: int) -> tuple[str, str, float]:
+    """The terrain class most of the window was on, its region and the share it had."""
+    if not session.has_truth:
+        return "", "", 0.0
+    lo, hi = np.searchsorted(session.truth_stamps, [start, end + 1])
+    if hi <= lo:
+        return "", "", 0.0
+    classes = session.truth_class[lo:hi]
+    best = max(set(classes), key=classes.count)
+    regions = [r for r, c in zip(session.truth_region[lo:hi], classes) if c == best]
+    return best, max(set(regions), key=regions.count), classes.count(best) / len(classes)
+
+
+# --- on disk ---------------------------------------------------------------------------------
+
+
+@dataclass
+class Dataset:
+    root: Path
+    patches: np.ndarray          # N x S x S x 3 uint8 RGB
+    spectra: np.ndarray          # N x 387 float32 amplitudes
+    columns: dict[str, np.ndarray]
+    info: dict
+
+    def __len__(self) -> int:
+        return len(self.spectra)
+
+    @property
+    def digest(self) -> str:
+        return self.info["digest"]
+
+
+def build(paths: list[str], out_dir: str | Path, s: DatasetSettings | None = None,
+          progress: bool = True) -> Dataset:
+    """Build the dataset of ``paths`` into ``out_dir`` (written only when every session
+    loads and the result is not empty: a failure leaves nothing behind)."""
+    from tqdm import tqdm
+
+    s = s or DatasetSettings()
+    if not paths:
+        raise DatasetError("no sessions given")
+    sessions = [load_session(p) for p in paths]
+    names = [x.name for x in sessions]
+    if len(set(names)) != len(names):
+        raise DatasetError(f"two sessions have the same file name: {names}")
+    built = []
+    total = sum(len(x.frames) for x in sessions)
+    with tqdm(total=total, desc="dataset", unit="frame", disable=not progress) as bar:
+        for session in sessions:
+            built.append(build_session(session, s, bar.update))
+    rows = [r for b in built for r in b.rows]
+    if not rows:
+        raise DatasetError("no footprint landed in any image: check camera_info against the "
+                           "camera mount and that the vehicle moved")
+    patches = np.concatenate([b.patches for b in built])
+    spectra = np.concatenate([b.spectra for b in built])
+    drops = {k: sum(getattr(b.drops, k) for b in built) for k in asdict(Drops())}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / "patches.npy", patches)
+    np.save(out / "spectra.npy", spectra)
+    with open(out / "samples.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    digest = hashlib.sha256(patches.tobytes() + spectra.tobytes()
+                            + (out / "samples.csv").read_bytes()).hexdigest()
+    info = {"format": FORMAT, "settings": asdict(s), "samples": len(rows), "digest": digest,
+            "sessions": [{"name": x.name, "path": x.path, "sha256": x.digest,
+                          "frames": len(x.frames), "frames_used": b.frames_used,
+                          "windows": b.windows, "samples": len(b.rows),
+                          "ground_truth": x.has_truth}
+                         for x, b in zip(sessions, built)],
+            "dropped": drops,
+            "classes": sorted({r["label"] for r in rows if r["label"]})}
+    (out / "dataset.json").write_text(json.dumps(info, indent=2))
+    return load(out)
+
+
+def load(root: str | Path) -> Dataset:
+    root = Path(root)
+    try:
+        info = json.loads((root / "dataset.json").read_text())
+        patches = np.load(root / "patches.npy", mmap_mode="r")
+        spectra = np.load(root / "spectra.npy")
+        with open(root / "samples.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{root}: not a dataset (rca dataset build writes one): {exc}") \
+            from None
+    if info.get("format") != FORMAT or not (len(rows) == len(spectra) == len(patches)):
+        raise DatasetError(f"{root}: not a {FORMAT} dataset or its files disagree in length")
+    numeric = {"frame_stamp", "window_start", "window_end", "distance_m", "u", "v", "x", "y",
+               "purity", "rms_accel_z"}
+    columns = {c: np.array([float(r[c]) if c in numeric else r[c] for r in rows])
+               for c in COLUMNS}
+    for c in ("frame_stamp", "window_start", "window_end"):
+        columns[c] = np.array([int(r[c]) for r in rows], np.int64)
+    return Dataset(root, np.asarray(patches), spectra, columns, info)

@@ -1,0 +1,80 @@
+"""``rca train model`` (the RCA cost model, paper step 6) and ``rca train semantic``
+(the supervised baseline)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from training.common import batches, fit, flip, seed_all
+from training.nets import CostNet, SemanticNet
+from training.settings import TrainSettings
+
+
+def train_cost_model(x: torch.Tensor, spectra_z: np.ndarray, cost: np.ndarray,
+                     train: np.ndarray, s: TrainSettings, work: Path, device, progress=True):
+    """L = β·L2(spectrum) + (1 - β)·smoothL1(cost); β = 1 for the warm-up epochs."""
+    seed_all(s.seed)
+    ms = s.model
+    net = CostNet(spectra_z.shape[1]).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=ms.lr, weight_decay=ms.weight_decay)
+    gen = torch.Generator().manual_seed(s.seed)
+    y_s = torch.from_numpy(spectra_z)
+    y_c = torch.from_numpy(cost.astype(np.float32))[:, None]
+
+    def epoch(e):
+        beta = 1.0 if e < ms.warmup_epochs else ms.beta
+        sums = {"loss": 0.0, "spectrum_mse": 0.0, "cost_smooth_l1": 0.0}
+        parts = batches(len(train), ms.batch, e, s.seed)
+        for idx in parts:
+            rows = train[idx]
+            xb = flip(x[rows], gen).to(device)
+            pred_s, pred_c = net(xb)
+            l2 = F.mse_loss(pred_s, y_s[rows].to(device))
+            l1 = F.smooth_l1_loss(pred_c, y_c[rows].to(device), beta=0.1)
+            loss = beta * l2 + (1 - beta) * l1
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            for k, v in (("loss", loss), ("spectrum_mse", l2), ("cost_smooth_l1", l1)):
+                sums[k] += v.item()
+        return {k: v / len(parts) for k, v in sums.items()} | {"beta": beta}
+
+    history = fit("cost_model", work, s.digest("dataset", "texture", "clusters", "costs",
+                                               "model"), net, opt, ms.epochs, epoch, progress)
+    return net.cpu().eval(), history
+
+
+def train_semantic(x: torch.Tensor, labels: np.ndarray, train: np.ndarray, n_classes: int,
+                   s: TrainSettings, work: Path, device, progress=True):
+    seed_all(s.seed)
+    ss = s.semantic
+    net = SemanticNet(n_classes).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=ss.lr, weight_decay=ss.weight_decay)
+    gen = torch.Generator().manual_seed(s.seed + 1)
+    y = torch.from_numpy(labels.astype(np.int64))
+    counts = np.bincount(labels[train], minlength=n_classes).astype(np.float32)
+    weight = torch.from_numpy(counts.sum() / np.maximum(counts, 1) / n_classes).to(device)
+
+    def epoch(e):
+        total, right, seen = 0.0, 0, 0
+        parts = batches(len(train), ss.batch, e, s.seed + 1)
+        for idx in parts:
+            rows = train[idx]
+            logits = net(flip(x[rows], gen).to(device))
+            target = y[rows].to(device)
+            loss = F.cross_entropy(logits, target, weight=weight)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item()
+            right += int((logits.argmax(1) == target).sum())
+            seen += len(rows)
+        return {"cross_entropy": total / len(parts), "train_accuracy": right / seen}
+
+    history = fit("semantic", work, s.digest("dataset", "semantic"), net, opt, ss.epochs, epoch,
+                  progress)
+    return net.cpu().eval(), history

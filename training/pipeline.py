@@ -1,0 +1,306 @@
+"""The training pipeline, step by step, each step's result kept in the work folder.
+
+``Pipeline(dataset, work, settings)`` runs ``clusters``, ``costs``, ``model``,
+``semantic``, ``export`` and ``report``; each step loads what the steps before it
+left in ``work/`` and skips itself when its result is there for the same
+settings, so ``rca train all`` resumes where it stopped (mid-step too: every
+epoch is checkpointed).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.common import (patch_norm, pick_device, predict, seed_all, spectrum_targets, split,
+                             to_input)
+from training.dataset import Dataset
+from training.settings import TrainSettings
+from training.sessions import DatasetError
+
+log = logging.getLogger("rca.train")
+PURE = 0.999            # windows all on one class count for the clustering metrics
+
+
+def _spearman(a, b) -> tuple[float, float]:
+    from scipy.stats import spearmanr
+    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return float("nan"), float("nan")
+    r = spearmanr(a, b)
+    return float(r.statistic), float(r.pvalue)
+
+
+class Pipeline:
+    def __init__(self, ds: Dataset, work: str | Path, settings: TrainSettings,
+                 device: str = "auto", progress: bool = True):
+        self.ds, self.s, self.progress = ds, settings, progress
+        self.work = Path(work)
+        self.work.mkdir(parents=True, exist_ok=True)
+        self.device = pick_device(device)
+        if not len(ds):
+            raise DatasetError(f"{ds.root}: the dataset is empty")
+        self.split = split(ds, settings.holdout)
+        self.spectra_z, self.log_mean, self.log_std = spectrum_targets(ds.spectra,
+                                                                       self.split.train)
+        self.labels = ds.columns["label"]
+        self.classes = sorted({c for c in self.labels[self.split.train] if c})
+        self._inputs: dict[int, torch.Tensor] = {}
+        self.mean, self.std = patch_norm(ds.patches, self.split.train)
+
+    # --- helpers ---------------------------------------------------------------------------
+
+    def inputs(self, size: int) -> torch.Tensor:
+        if size not in self._inputs:
+            self._inputs[size] = to_input(self.ds.patches, self.mean, self.std, size)
+        return self._inputs[size]
+
+    def _path(self, name: str) -> Path:
+        return self.work / name
+
+    def _cached(self, name: str, key: str):
+        p = self._path(name)
+        if p.exists():
+            state = torch.load(p, map_location="cpu", weights_only=False)
+            if state.get("key") == key:
+                return state
+        return None
+
+    def _save(self, name: str, state: dict) -> dict:
+        tmp = self._path(name + ".tmp")
+        torch.save(state, tmp)
+        tmp.replace(self._path(name))
+        return state
+
+    def _window_rows(self, idx: np.ndarray) -> np.ndarray:
+        """One sample per window among ``idx`` (the first), for per-window metrics."""
+        _, first = np.unique(self.ds.columns["window_id"][idx], return_index=True)
+        return idx[np.sort(first)]
+
+    # --- steps -----------------------------------------------------------------------------
+
+    def clusters(self) -> dict:
+        from sklearn.cluster import KMeans
+
+        from training import clusters as cl
+
+        key = self.s.digest("dataset", "texture", "clusters")
+        if (state := self._cached("clusters.pt", key)) is not None:
+            return state
+        s, tr = self.s, self.split.train
+        x = self.inputs(self.ds.patches.shape[1])
+        enc, tex_hist = cl.train_texture(x[tr], s, self.work, self.device, self.progress)
+        feats = predict(enc.features, x, self.device).numpy()
+        seed_all(s.seed)
+        visual = KMeans(n_clusters=min(s.texture.visual_clusters, len(tr)), n_init=4,
+                        random_state=s.seed).fit(feats[tr]).labels_
+        windows = self.ds.columns["window_id"][tr]
+
+        def triplets_for_epoch(e):
+            rng = np.random.default_rng([s.seed, e, 7])
+            t = cl.select_triplets(feats[tr], visual, windows, s.texture.neighbours, rng)
+            return tr[t]                                  # back to dataset indices
+
+        first = triplets_for_epoch(0)
+        if not len(first):
+            raise DatasetError("no triplets: the patches all look alike or come from one window")
+        net, sia_hist = cl.train_siamese(self.spectra_z, triplets_for_epoch, s, self.work,
+                                         self.device, self.progress)
+        k = s.clusters.k or (len(self.classes) if len(self.classes) > 1 else 3)
+        fitted = cl.fit_clusters(net, self.spectra_z, tr, k, s)
+        assign = fitted.assign(self.spectra_z)
+        metrics = {"k": k, "visual_clusters": int(len(np.unique(visual)))}
+        codes = fitted.pca.transform(fitted.codes(self.spectra_z))
+        for part, idx in (("train", tr), ("test", self.split.test)):
+            rows = self._window_rows(idx)
+            rows = rows[(self.ds.columns["purity"][rows] >= PURE) & (self.labels[rows] != "")]
+            if len(rows) and len(np.unique(self.labels[rows])) > 1:
+                metrics[part] = cl.scores(self.labels[rows], assign[rows])
+                k3 = KMeans(n_clusters=3, n_init=10, random_state=s.seed).fit(codes[tr])
+                metrics[part + "_k3"] = cl.scores(self.labels[rows], k3.predict(codes[rows]))
+                vis_rows = np.searchsorted(tr, rows[np.isin(rows, tr)])
+                if part == "train" and len(vis_rows):
+                    metrics["visual_only_train"] = cl.scores(self.labels[tr][vis_rows],
+                                                            visual[vis_rows])
+        state = {"key": key, "net": fitted.net.state_dict(), "pca": fitted.pca,
+                 "kmeans": fitted.kmeans, "assign": assign, "codes": codes[:, :2],
+                 "metrics": metrics, "history": {"texture": tex_hist, "siamese": sia_hist}}
+        return self._save("clusters.pt", state)
+
+    def costs(self) -> dict:
+        from training.costs import fit_costs
+
+        key = self.s.digest("dataset", "texture", "clusters", "costs")
+        if (state := self._cached("costs.pt", key)) is not None:
+            return state
+        c = self.clusters()
+        tr = self.split.train
+        k = c["metrics"]["k"]
+        table = fit_costs(self.ds.spectra[tr], c["assign"][tr], k,
+                          self.s.costs.weights or None, self.s.costs.reference_percentile)
+        cost = table.cost(self.ds.spectra, c["assign"])
+        metrics = {}
+        for part, idx in (("train", tr), ("test", self.split.test)):
+            rows = self._window_rows(idx)
+            metrics[part + "_spearman_rms"] = _spearman(cost[rows],
+                                                        self.ds.columns["rms_accel_z"][rows])[0]
+        return self._save("costs.pt", {"key": key, "table": table.to_dict(), "cost": cost,
+                                       "metrics": metrics})
+
+    def model(self) -> dict:
+        from training.models import train_cost_model
+
+        key = self.s.digest("dataset", "texture", "clusters", "costs", "model")
+        if (state := self._cached("cost_model.pt", key)) is not None:
+            return state
+        cost = self.costs()["cost"]
+        x = self.inputs(self.s.model.input_size)
+        net, hist = train_cost_model(x, self.spectra_z, cost, self.split.train, self.s,
+                                     self.work, self.device, self.progress)
+        pred_s, pred_c = predict(net, x, "cpu")
+        metrics = self._cost_metrics(pred_s.numpy(), pred_c.numpy()[:, 0], cost)
+        return self._save("cost_model.pt", {"key": key, "net": net.state_dict(),
+                                            "metrics": metrics, "history": hist,
+                                            "pred_cost": pred_c.numpy()[:, 0]})
+
+    def _cost_metrics(self, pred_s, pred_c, target) -> dict:
+        """Held-out camera views (what the service sees): spectrum MSE (standardised log
+        amplitudes), cost error, and how the cost ranks regions and roughness."""
+        cols = self.ds.columns
+        test = self.split.test[cols["view"][self.split.test] == "camera"]
+        out = {"spectrum_mse": float(np.mean((pred_s[test] - self.spectra_z[test]) ** 2)),
+               "cost_mae": float(np.mean(np.abs(pred_c[test] - target[test]))),
+               "test_samples": int(len(test))}
+        regions = sorted({r for r in cols["region"][test] if r})
+        if len(regions) >= 3:
+            per = [(float(np.mean(pred_c[test][cols["region"][test] == r])),
+                    float(np.mean(cols["rms_accel_z"][test][cols["region"][test] == r])), r)
+                   for r in regions]
+            out["regions"] = {r: {"predicted_cost": p, "rms_accel_z": a} for p, a, r in per}
+            out["spearman_regions"], out["spearman_regions_p"] = _spearman(
+                [p for p, _, _ in per], [a for _, a, _ in per])
+        for klass in ("gravel", "grass"):
+            rows = test[cols["label"][test] == klass]
+            if len(rows) >= 10:
+                rho, p = _spearman(pred_c[rows], cols["rms_accel_z"][rows])
+                out[f"spearman_within_{klass}"], out[f"spearman_within_{klass}_p"] = rho, p
+        return out
+
+    def semantic(self) -> dict:
+        from training.models import train_semantic
+
+        key = self.s.digest("dataset", "texture", "clusters", "costs", "semantic")
+        if (state := self._cached("semantic.pt", key)) is not None:
+            return state
+        if len(self.classes) < 2:
+            raise DatasetError("the semantic baseline needs weak labels of two classes or more "
+                               "(sessions with sim/ground_truth)")
+        lookup = {c: i for i, c in enumerate(self.classes)}
+        known = np.array([lab in lookup for lab in self.labels])
+        y = np.array([lookup.get(lab, 0) for lab in self.labels])
+        tr = self.split.train[known[self.split.train]]
+        x = self.inputs(self.s.semantic.input_size)
+        net, hist = train_semantic(x, y, tr, len(self.classes), self.s, self.work, self.device,
+                                   self.progress)
+        cost = self.costs()["cost"]
+        class_costs = {c: round(float(np.mean(cost[tr][y[tr] == i])), 4)
+                       for i, c in enumerate(self.classes)}
+        logits = predict(net, x, "cpu").numpy()
+        test = self.split.test[known[self.split.test]
+                               & (self.ds.columns["view"][self.split.test] == "camera")]
+        pred_cost = np.array([class_costs[self.classes[i]] for i in logits.argmax(1)], np.float32)
+        metrics = {"test_accuracy": float(np.mean(logits[test].argmax(1) == y[test]))
+                   if len(test) else float("nan"),
+                   "classes": self.classes, "class_costs": class_costs,
+                   **{k: v for k, v in self._cost_metrics(
+                       np.zeros_like(self.spectra_z), pred_cost, cost).items()
+                      if k != "spectrum_mse"}}
+        return self._save("semantic.pt", {"key": key, "net": net.state_dict(),
+                                          "metrics": metrics, "history": hist})
+
+    def export(self, out_dir: str | Path) -> dict:
+        from training.export import contract_metadata, export
+        from training.nets import CostNet, SemanticNet, ServedCost
+        from training.common import SPECTRUM_EPS
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        s, patch = self.s, self.ds.info["settings"]["patch_size"]
+        results = {}
+        probe_rows = self.split.test[:256]
+        m = self.model()
+        net = CostNet(self.spectra_z.shape[1])
+        net.load_state_dict(m["net"])
+        served = ServedCost(net, self.log_mean, self.log_std, SPECTRUM_EPS)
+        metrics = {"clusters": self.clusters()["metrics"], "costs": self.costs()["metrics"],
+                   "model": m["metrics"]}
+        meta = contract_metadata(
+            "rca", patch, s.model.input_size, self.mean, self.std,
+            {"cost": "traversal cost in [0, 1]", "spectrum": "predicted amplitude spectra, "
+             "roll rate | pitch rate | accel z, 129 bins each"},
+            self.ds.digest, _finite(metrics), asdict(s),
+            **{"rca.cost_table": self.costs()["table"]})
+        results["rca"] = export(served, out / "rca.onnx", ["cost", "spectrum"],
+                                s.model.input_size, meta,
+                                self.inputs(s.model.input_size)[probe_rows])
+        if len(self.classes) >= 2:
+            sm = self.semantic()
+            snet = SemanticNet(len(self.classes))
+            snet.load_state_dict(sm["net"])
+            meta = contract_metadata(
+                "semantic", patch, s.semantic.input_size, self.mean, self.std,
+                {"logits": "terrain class scores"}, self.ds.digest, _finite(sm["metrics"]),
+                asdict(s), **{"rca.classes": self.classes,
+                              "rca.class_costs": sm["metrics"]["class_costs"]})
+            results["semantic"] = export(snet, out / "semantic.onnx", ["logits"],
+                                         s.semantic.input_size, meta,
+                                         self.inputs(s.semantic.input_size)[probe_rows])
+        for name in results:
+            path = out / f"{name}.onnx"
+            results[name]["bytes"] = path.stat().st_size
+            results[name]["latency_ms"] = _latency(path)
+        return results
+
+    def all(self, out_dir: str | Path) -> dict:
+        t0 = time.monotonic()
+        summary = {"split": self.split.how, "train_samples": int(len(self.split.train)),
+                   "test_samples": int(len(self.split.test)), "device": str(self.device),
+                   "clusters": self.clusters()["metrics"], "costs": self.costs()["metrics"],
+                   "model": self.model()["metrics"]}
+        if len(self.classes) >= 2:
+            summary["semantic"] = self.semantic()["metrics"]
+        summary["export"] = self.export(out_dir)
+        summary["seconds"] = round(time.monotonic() - t0, 1)
+        from training.report import write_report
+        write_report(self, summary, out_dir)
+        return summary
+
+
+def _finite(obj):
+    """JSON-safe metrics: NaN becomes null."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def _latency(path: Path, batch: int = 10, repeats: int = 20) -> float:
+    """onnxruntime ms per batch of ``batch`` patches (2 threads), median of ``repeats``."""
+    from services.terrain.contract import load
+
+    model = load(str(path), threads=2)
+    x = np.zeros((batch, 3, model.input_size, model.input_size), np.float32)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        model.run(x)
+        times.append((time.perf_counter() - t) * 1e3)
+    return round(float(np.median(times)), 3)

@@ -1,0 +1,117 @@
+"""``report.md`` of a training run: the metrics next to the paper's, and the plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+PAPER = {"nmi": 0.56, "accuracy": 0.8684, "spectrum_mse": 0.53}
+
+
+def _fmt(v, pct=False) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/a"
+    return f"{100 * v:.2f} %" if pct else f"{v:.3g}"
+
+
+def write_report(pipe, summary: dict, out_dir) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    figs = out / "report"
+    figs.mkdir(parents=True, exist_ok=True)
+    ds, cl = pipe.ds, pipe.clusters()
+    labels = ds.columns["label"]
+
+    # feature space: the first two PCA axes of the Siamese codes, by weak label and cluster
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    rows = pipe._window_rows(np.arange(len(ds)))
+    for name in sorted({labels[r] for r in rows}):
+        sel = rows[labels[rows] == name]
+        axes[0].scatter(cl["codes"][sel, 0], cl["codes"][sel, 1], s=5, label=name or "unlabelled")
+    axes[0].legend(markerscale=3, fontsize=8)
+    axes[0].set_title("vehicle-state features (PCA 1-2), weak label")
+    axes[1].scatter(cl["codes"][rows, 0], cl["codes"][rows, 1], s=5, c=cl["assign"][rows],
+                    cmap="tab10")
+    axes[1].set_title(f"k-means classes (k = {cl['metrics']['k']})")
+    fig.tight_layout()
+    fig.savefig(figs / "features.png", dpi=90)
+    plt.close(fig)
+
+    # training curves
+    hist = {"texture": cl["history"]["texture"], "siamese": cl["history"]["siamese"],
+            "cost model": pipe.model()["history"]}
+    if "semantic" in summary:
+        hist["semantic"] = pipe.semantic()["history"]
+    fig, axes = plt.subplots(1, len(hist), figsize=(4 * len(hist), 3.2))
+    for ax, (name, h) in zip(np.atleast_1d(axes), hist.items()):
+        for key in h[0] if h else []:
+            if key not in ("epoch", "beta", "train_accuracy"):
+                ax.plot([r["epoch"] for r in h], [r[key] for r in h], label=key)
+        ax.set_title(name)
+        ax.set_xlabel("epoch")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(figs / "training.png", dpi=90)
+    plt.close(fig)
+
+    model = summary["model"]
+    if "regions" in model:
+        fig, ax = plt.subplots(figsize=(5.5, 4))
+        for r, v in model["regions"].items():
+            ax.scatter(v["rms_accel_z"], v["predicted_cost"])
+            ax.annotate(r, (v["rms_accel_z"], v["predicted_cost"]), fontsize=7)
+        ax.set_xlabel("measured RMS vertical acceleration, m/s²")
+        ax.set_ylabel("predicted cost (held out)")
+        ax.set_title(f"per region, Spearman {_fmt(model.get('spearman_regions'))}")
+        fig.tight_layout()
+        fig.savefig(figs / "regions.png", dpi=90)
+        plt.close(fig)
+
+    c = summary["clusters"]
+    test = c.get("test", {})
+    lines = [
+        "# Training report", "",
+        f"Data: {len(ds)} samples from {len(ds.info['sessions'])} session(s) "
+        f"(digest `{ds.digest[:12]}`); {summary['split']}: {summary['train_samples']} train, "
+        f"{summary['test_samples']} test samples.  Device {summary['device']}, "
+        f"{summary['seconds']} s.", "",
+        "| metric (held out) | ours | paper |", "|---|---|---|",
+        f"| clustering NMI (k = {c['k']}) | {_fmt(test.get('nmi'))} | {PAPER['nmi']} |",
+        f"| clustering accuracy (k = {c['k']}) | {_fmt(test.get('accuracy'), True)} | 86.84 % |",
+        f"| clustering NMI / accuracy, k = 3 | {_fmt(c.get('test_k3', {}).get('nmi'))} / "
+        f"{_fmt(c.get('test_k3', {}).get('accuracy'), True)} | |",
+        f"| spectrum MSE (standardised log amplitude) | {_fmt(model['spectrum_mse'])} | "
+        f"{PAPER['spectrum_mse']} (their units) |",
+        f"| cost MAE | {_fmt(model['cost_mae'])} | |",
+        f"| Spearman, predicted cost vs RMS accel z per region | "
+        f"{_fmt(model.get('spearman_regions'))} | |",
+        f"| Spearman within gravel (p) | {_fmt(model.get('spearman_within_gravel'))} "
+        f"({_fmt(model.get('spearman_within_gravel_p'))}) | |",
+        f"| Spearman within grass (p) | {_fmt(model.get('spearman_within_grass'))} "
+        f"({_fmt(model.get('spearman_within_grass_p'))}) | |"]
+    if "semantic" in summary:
+        sm = summary["semantic"]
+        lines.append(f"| semantic baseline accuracy | {_fmt(sm['test_accuracy'], True)} | |")
+        lines.append(f"| semantic Spearman per region | {_fmt(sm.get('spearman_regions'))} | |")
+    lines += ["", "## Models", "", "| file | bytes | ms per 10 patches (ORT, 2 threads) | "
+              "parity max abs diff |", "|---|---|---|---|"]
+    for name, e in summary["export"].items():
+        lines.append(f"| {name}.onnx | {e['bytes']} | {e['latency_ms']} | "
+                     f"{max(e['max_abs_diff'].values()):.2e} |")
+    if "semantic" in summary:
+        lines += ["", "Semantic class costs (mean RCA cost of the class): "
+                  + ", ".join(f"{k} {v}" for k, v in summary["semantic"]["class_costs"].items())]
+    lines += ["", "![features](report/features.png)", "", "![training](report/training.png)"]
+    if "regions" in model:
+        lines += ["", "![regions](report/regions.png)"]
+    lines += ["", "## Everything", "", "```json", json.dumps(summary, indent=1, default=float),
+              "```", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    (figs / "metrics.json").write_text(json.dumps(summary, indent=1, default=float))
+    return path
