@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -40,9 +41,11 @@ def export(module: torch.nn.Module, path: str | Path, outputs: list[str], input_
     tmp = path.with_suffix(".tmp.onnx")
     module = module.cpu().eval()
     dummy = torch.zeros(2, 3, input_size, input_size)
-    torch.onnx.export(module, (dummy,), str(tmp), input_names=["patches"], output_names=outputs,
-                      dynamic_axes={"patches": {0: "N"}, **{o: {0: "N"} for o in outputs}},
-                      opset_version=17, dynamo=False)
+    with warnings.catch_warnings():     # the legacy exporter warns that it is legacy
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(module, (dummy,), str(tmp), input_names=["patches"],
+                          output_names=outputs, opset_version=17, dynamo=False,
+                          dynamic_axes={"patches": {0: "N"}, **{o: {0: "N"} for o in outputs}})
     model = onnx.load(str(tmp))
     for k, v in metadata.items():
         entry = model.metadata_props.add()
