@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("services.tools.export", "convert a recording (foxglove: well-known schemas)"),
     "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
     "train": ("training.commands.train", "train the RCA and semantic models from recordings"),
+    "eval": ("training.commands.eval", "closed-loop evaluation: scenes x backends x runs, PMI"),
     "demo": ("services.demo", "the whole stack on a paper scene, to the goal, with ride comfort"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),
     "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),

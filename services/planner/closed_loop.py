@@ -30,30 +30,43 @@ class Run:
     trajectory: list = field(default_factory=list)
     regions: dict = field(default_factory=dict)     # terrain class -> seconds
     imu: list = field(default_factory=list)         # (stamp, accel z, wx, wy, wz) for PMI
+    commands: list = field(default_factory=list)    # (stamp, v, w) of every cmd_vel
     status: str = ""
+    world: object = None                            # the sim's World (regions, heights)
 
 
 def drive(scene: Scenario, backend: str = "geometric", seed: int = 0, limit_s: float = 120.0,
           cfg: VehicleConfig | None = None, terrain: TerrainSettings | None = None,
-          planner: PlannerSettings | None = None, render: bool = True) -> Run:
+          planner: PlannerSettings | None = None, render: bool = True,
+          model_path: str | None = None, on_message=None) -> Run:
+    """``on_message(msg)`` sees every message of the run, as a recorder on the bus would."""
     cfg = cfg or load_config(env={})
     sim = SimCore(scene, cfg, seed=seed, render=render)
     est = EstimatorCore(imu_rate_hz=cfg.rates.imu_hz)
     ts = terrain or TerrainSettings()
-    ter = TerrainCore(ts, PinholeCamera.from_settings(cfg.camera), make_backend(backend, ts))
+    ter = TerrainCore(ts, PinholeCamera.from_settings(cfg.camera),
+                      make_backend(backend, ts, model_path))
     plan = PlannerCore(planner)
     goals = list(scene.goals)        # the user's commands, one after the other
 
+    run = Run()
+    seen = on_message or (lambda msg: None)
+
     def next_goal(stamp: int) -> None:
         gx, gy = goals.pop(0)
-        plan.on_goal(m.Goal(header=m.Header(stamp=stamp, frame_id="odom"),
-                            point=m.Point2D(x=gx, y=gy)))
+        goal = m.Goal(header=m.Header(stamp=stamp, frame_id="odom"), point=m.Point2D(x=gx, y=gy))
+        seen(goal)
+        plan.on_goal(goal)
+
+    def command(cmd: m.TwistStamped) -> None:
+        run.commands.append((cmd.header.stamp, cmd.twist.linear.x, cmd.twist.angular.z))
+        sim.command(cmd)
 
     next_goal(0)
-    run = Run()
     klass = None
     while sim.t_ns < limit_s * 1e9:
         for msg in sim.step():
+            seen(msg)
             out: list[m.Message] = []
             if isinstance(msg, m.Imu):
                 out = est.on_imu(msg)
@@ -65,18 +78,23 @@ def drive(scene: Scenario, backend: str = "geometric", seed: int = 0, limit_s: f
             elif isinstance(msg, m.CameraInfo):
                 ter.on_camera_info(msg)
             elif isinstance(msg, m.Image):
-                out = list(plan.on_costmap(ter.on_image(msg)[1]))
+                image_cost, costmap = ter.on_image(msg)
+                seen(image_cost)
+                seen(costmap)
+                out = list(plan.on_costmap(costmap))
             elif isinstance(msg, m.GroundTruth):
                 klass = msg.terrain_class
                 run.regions[klass] = run.regions.get(klass, 0.0) + 1.0 / cfg.rates.odom_hz
             for o in out:
+                seen(o)
                 if isinstance(o, m.VehicleState):
                     run.imu.append((o.header.stamp, o.linear_acceleration.z,
                                     o.angular_velocity.x, o.angular_velocity.y,
                                     o.angular_velocity.z))
                     for p in plan.on_state(o):
+                        seen(p)
                         if isinstance(p, m.TwistStamped):
-                            sim.command(p)
+                            command(p)
                         elif isinstance(p, m.PlannerStatus):
                             run.status = f"{p.state}: {p.reason}"
                             if p.state == "goal_reached":
@@ -85,10 +103,11 @@ def drive(scene: Scenario, backend: str = "geometric", seed: int = 0, limit_s: f
                                 else:
                                     run.reached = True
                 elif isinstance(o, m.TwistStamped):
-                    sim.command(o)
+                    command(o)
         if run.reached:
             break
     run.seconds = sim.t_ns * 1e-9
     run.curb_contacts = sim.counters["curb_contacts"]
     run.trajectory = list(sim.trajectory)
+    run.world = sim.world
     return run

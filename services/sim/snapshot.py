@@ -29,7 +29,8 @@ def drive_towards_goal(core: SimCore, seconds: float) -> None:
         core.step()
 
 
-def top_down(core: SimCore, trajectories: dict[str, list] | None = None) -> np.ndarray:
+def top_down(core: SimCore, trajectories: dict[str, list] | None = None,
+             colours: list | None = None) -> np.ndarray:
     """The map as a BGR picture, x to the right and y up, with region outlines and paths."""
     world = core.world
     scale = MAP_PX / world.size_x
@@ -47,7 +48,7 @@ def top_down(core: SimCore, trajectories: dict[str, list] | None = None) -> np.n
         label = f"{region.id} ({region.terrain})"
         cv2.putText(img, label, tuple(pts.min(axis=0) + [4, 14]), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                     (255, 255, 255), 1, cv2.LINE_AA)
-    colours = [(0, 0, 255), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
+    colours = colours or [(0, 0, 255), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
     for (name, path), colour in zip((trajectories or {"run": core.trajectory}).items(), colours):
         if len(path) > 1:
             cv2.polylines(img, [np.array([px(x, y) for x, y in path], np.int32)], False, colour,

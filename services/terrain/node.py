@@ -24,6 +24,8 @@ from shared.config import VehicleConfig
 log = logging.getLogger("rca.terrain")
 
 
+OUTPUTS = {m.ImageCost: "terrain/image_cost", m.Costmap: "terrain/costmap"}
+
 class TerrainNode:
     def __init__(self, bus: Bus, cfg: VehicleConfig, backend: str | None = None):
         self.s = cfg.section("terrain", TerrainSettings)
@@ -34,8 +36,8 @@ class TerrainNode:
         self._lock = threading.Lock()
         self._errors = RateLimitedLog(log)
         self._bad_frames = 0
-        self._image_cost = bus.publisher("terrain/image_cost")
-        self._costmap = bus.publisher("terrain/costmap")
+        self._image_cost = bus.publisher(OUTPUTS[m.ImageCost])
+        self._costmap = bus.publisher(OUTPUTS[m.Costmap])
         bus.add_counters(lambda: {"frames": self.core.frames, "bad_frames": self._bad_frames})
         bus.subscribe("sensors/camera/info", self.core.on_camera_info, keep=1)
         bus.subscribe("sensors/points", self.core.on_points, keep=1)

@@ -1,0 +1,109 @@
+"""``rca eval``: the quick evaluation's report, recorded PMI, determinism, bad scenarios."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.cli import main
+from services.planner.closed_loop import drive
+from services.recorder.mcapio import read
+from services.sim import scenario as scenarios
+from shared import messages as m
+from shared.codec import decode
+from shared.comfort import session_pmi
+from training import evaluation as ev
+
+MODELS = Path(__file__).parents[2] / "models"
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    assert main(["eval", "--quick", "--out", str(out / "report"), "--models", str(MODELS),
+                 "--record", str(out / "runs")]) == 0
+    return out
+
+
+def test_quick_evaluation_writes_every_section(quick):
+    report = (quick / "report" / "report.md").read_text()
+    for section in ("## Targets", "## PMI per axis", "## Every metric", "## Trajectories",
+                    "pmi.png", "scene2_tactile.png"):
+        assert section in report
+    for backend in ev.BACKENDS:
+        assert f"| {backend} |" in report
+    for name in ("pmi.png", "runs.csv", "results.json", "scene2_tactile.png"):
+        assert (quick / "report" / name).stat().st_size > 100
+    results = json.loads((quick / "report" / "results.json").read_text())
+    assert len(results["runs"]) == 3 and all(r["success"] for r in results["runs"])
+
+
+def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
+    results = json.loads((quick / "report" / "results.json").read_text())
+    for run in results["runs"]:
+        path = quick / "runs" / f"{run['scene']}_{run['backend']}_{run['seed']}.mcap"
+        states = [decode(m.VehicleState, r.data, r.topic) for r in read([path])
+                  if r.topic.endswith("/state")]
+        stamps = np.array([s.header.stamp for s in states])
+        az = np.array([s.linear_acceleration.z for s in states])
+        gyro = np.array([s.angular_velocity.as_array() for s in states])
+        again = session_pmi(stamps, az, gyro)
+        for axis in ev.AXES:
+            assert again[axis] == pytest.approx(run["pmi"][axis], rel=1e-9)
+
+
+def test_lockstep_runs_are_deterministic_for_a_seed():
+    scene = scenarios.load("scene5_gravel")
+    a = ev.result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
+                                                              limit_s=6.0))
+    b = ev.result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
+                                                              limit_s=6.0))
+    c = ev.result_of(scene, "geometric", 5, "lockstep", drive(scene, "geometric", seed=5,
+                                                              limit_s=6.0))
+    assert a.trajectory == b.trajectory and a.pmi == b.pmi and a.peak_jerk == b.peak_jerk
+    assert a.pmi != c.pmi                       # another seed, another ride
+
+
+def test_a_scenario_with_errors_is_refused_with_the_fields_path(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nsize = [10.0, 5.0]\nstart = [1.0, 1.0, 0.0]\n'
+                   'goals = [[9.0, 1.0]]\n[[regions]]\nid = "r"\nterrain = "lava"\n'
+                   'rect = [0.0, 0.0, 2.0, 2.0]\n')
+    assert main(["eval", "--scenario", str(bad), "--out", str(tmp_path / "o"),
+                 "--backends", "geometric"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml: regions.0.terrain" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_spearman_table_is_scipys_over_the_within_group_ranks(tmp_path):
+    from scipy.stats import spearmanr
+
+    rows = ["group,rank,pmi_z,pmi_roll,pmi_pitch,pmi_yaw"]
+    rng = np.random.default_rng(0)
+    human, zr = [], []
+    for g in range(6):
+        z = rng.permutation(3) + 1.0
+        for i in range(3):
+            rows.append(f"p{g},{int(z[i])},{z[i] * 0.7},{rng.random()},{3 - z[i]},{z[i]}")
+            human.append(z[i])
+            zr.append(z[i])
+    path = tmp_path / "rankings.csv"
+    path.write_text("\n".join(rows) + "\n")
+    table = {r["axis"]: r for r in ev.spearman_table(path)}
+    assert table["z"]["rho"] == pytest.approx(1.0) and table["z"]["n"] == 18
+    assert table["pitch"]["rho"] == pytest.approx(-1.0)
+    assert table["z"]["p"] == pytest.approx(spearmanr(human, zr).pvalue)
+    assert main(["eval", "spearman", str(path)]) == 0
+    (tmp_path / "bad.csv").write_text("group,rank\na,1\n")
+    assert main(["eval", "spearman", str(tmp_path / "bad.csv")]) == 2
+
+
+def test_command_peaks_and_path_metrics_by_hand():
+    # v ramps 0 -> 1 m/s over 1 s at 20 Hz: accel 1 m/s², then holds: jerk 20 m/s³ at the knee
+    t = np.arange(0, 2.0, 0.05)
+    v = np.clip(t, 0, 1.0)
+    accel, jerk = ev.command_peaks([(int(s * 1e9), x, 0.0) for s, x in zip(t, v)])
+    assert accel == pytest.approx(1.0) and jerk == pytest.approx(20.0, rel=1e-6)
+    assert ev.path_length([(0, 0), (3, 4), (3, 5)]) == pytest.approx(6.0)

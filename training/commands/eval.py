@@ -1,0 +1,115 @@
+"""``rca eval``: the paper's closed-loop experiment, and its human-study analysis.
+
+    rca eval --out DIR                        # 5 scenes x {rca, semantic, geometric} x 3 runs
+    rca eval --quick --out DIR                # 1 scene x 3 backends x 1 run (CI)
+    rca eval --scenario my_street.toml --out DIR
+    rca eval spearman RANKINGS.csv            # Table I: people's rankings vs PMI ranks
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+QUICK_SCENE = "scene2_tactile"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("action", nargs="?", choices=["spearman"],
+                        help="spearman RANKINGS.csv: the human-study table")
+    parser.add_argument("rankings", nargs="?", help="CSV: group, rank, pmi_z, pmi_roll, "
+                        "pmi_pitch, pmi_yaw")
+    parser.add_argument("--out", help="report folder")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"one scene ({QUICK_SCENE}), one run per backend")
+    parser.add_argument("--scenario", nargs="+", metavar="NAME_OR_FILE",
+                        help="scenes to run (default: the paper's five)")
+    parser.add_argument("--backends", nargs="+", default=["rca", "semantic", "geometric"])
+    parser.add_argument("--runs", type=int, default=3, help="runs per scene and backend")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first run")
+    parser.add_argument("--models", default="models", help="folder of rca.onnx and "
+                        "semantic.onnx")
+    parser.add_argument("--limit", type=float, default=120.0, help="sim seconds per run")
+    parser.add_argument("--transport", choices=["lockstep", "zenoh"], default="lockstep",
+                        help="lockstep: the cores in one process; zenoh: the real processes")
+    parser.add_argument("--record", metavar="DIR", help="lockstep: record every run to MCAP")
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.sim import scenario as scenarios
+    from shared.config import ConfigError
+    from training import evaluation as ev
+
+    if args.action == "spearman":
+        if not args.rankings:
+            print("rca eval spearman: give the rankings CSV", file=sys.stderr)
+            return 2
+        try:
+            table = ev.spearman_table(args.rankings)
+        except (OSError, ValueError) as exc:
+            print(f"rca eval spearman: {exc}", file=sys.stderr)
+            return 2
+        print(f"{'axis':<6} {'rho':>7} {'p':>10} {'n':>5}")
+        for r in table:
+            print(f"{r['axis']:<6} {r['rho']:7.3f} {r['p']:10.3g} {r['n']:5d}")
+        return 0
+    if not args.out:
+        print("rca eval: --out DIR is required", file=sys.stderr)
+        return 2
+    names = args.scenario or ([QUICK_SCENE] if args.quick else list(ev.SCENES))
+    runs = 1 if args.quick else args.runs
+    try:
+        scenes = {}
+        for n in names:
+            scene = scenarios.load(n)
+            scenes[scene.name] = scene
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"rca eval: {exc}", file=sys.stderr)
+        return 2
+    unknown = [b for b in args.backends if b not in ev.BACKENDS]
+    if unknown:
+        print(f"rca eval: unknown backend(s) {unknown}; backends: {list(ev.BACKENDS)}",
+              file=sys.stderr)
+        return 2
+    models = {b: str(Path(args.models) / f"{b}.onnx") for b in ("rca", "semantic")}
+    missing = [p for b, p in models.items() if b in args.backends and not Path(p).is_file()]
+    if missing:
+        print(f"rca eval: no model {missing}: train one (rca train all) or give --models",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    record = Path(args.record) if args.record else None
+    if record:
+        record.mkdir(parents=True, exist_ok=True)
+    results = []
+    t0 = time.monotonic()
+    for name, scene in scenes.items():
+        for i in range(runs):
+            seed = args.seed + i
+            for backend in args.backends:
+                t = time.monotonic()
+                try:
+                    if args.transport == "zenoh":
+                        r = ev.run_zenoh(scene, backend, seed, models, args.limit)
+                    else:
+                        r = ev.run_lockstep(scene, backend, seed, models, args.limit,
+                                            record / f"{name}_{backend}_{seed}.mcap"
+                                            if record else None)
+                except Exception as exc:      # a model the terrain service refuses
+                    print(f"rca eval: {name} {backend}: {exc}", file=sys.stderr)
+                    return 1
+                results.append(r)
+                pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in ev.AXES)
+                print(f"{name:<24} {backend:<9} seed {seed}  "
+                      f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
+                      f"({time.monotonic() - t:.0f} s)", flush=True)
+    settings = {"scenes": list(scenes), "backends": args.backends, "runs": runs,
+                "seed": args.seed, "transport": args.transport, "models": models,
+                "limit_s": args.limit, "wall_s": round(time.monotonic() - t0, 1)}
+    path = ev.write_report(results, out, scenes, settings)
+    check = ev.targets(ev.summarise(results))
+    print(f"{path}: every run succeeded: {check['all_succeed']}; RCA lowest PMI in "
+          f"{check['rca_lowest_pmi_scenes']} of {len(check['rca_lowest_pmi'])} scenes")
+    return 0
