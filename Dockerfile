@@ -7,11 +7,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 COPY pyproject.toml README.md ./
 COPY shared ./shared
 COPY services ./services
+COPY training ./training
 RUN pip install .
 
 COPY config ./config
 COPY scenarios ./scenarios
-RUN mkdir -p /app/models /app/sessions
+COPY models ./models
+RUN mkdir -p /app/sessions
 
 # the services find the router through the environment (see docker-compose.yml)
 ENV RCA_ZENOH_CONNECT=tcp/zenohd:7447 \

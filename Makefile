@@ -15,7 +15,8 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(PY) -m services.cli demo
+	$(PY) -m services.cli up --scenario scene5_gravel --backend rca --timeout 300 \
+		--record sessions/demo --snapshot out/demo
 
 test: $(STAMP)
 	$(PY) -m pytest

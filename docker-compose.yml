@@ -31,8 +31,8 @@ services:
 
   terrain:
     <<: *rca-service
-    # geometric until training ships models/rca.onnx; then: ["terrain", "--backend", "rca"]
-    command: ["terrain", "--backend", "geometric"]
+    # models/rca.onnx (shipped, or your own: rca train all); swap live with `rca backend`
+    command: ["terrain", "--backend", "rca"]
 
   planner:
     <<: *rca-service

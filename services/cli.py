@@ -27,11 +27,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
     "train": ("training.commands.train", "train the RCA and semantic models from recordings"),
     "eval": ("training.commands.eval", "closed-loop evaluation: scenes x backends x runs, PMI"),
-    "demo": ("services.demo", "the whole stack on a paper scene, to the goal, with ride comfort"),
+    "up": ("services.up.__main__", "the whole stack on this machine, supervised, live status"),
+    "status": ("services.tools.status", "liveliness, rates and backend of a running stack"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),
     "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),
     "echo": ("services.tools.echo", "print the messages on a key, decoded"),
 }
+
+
+TRAIN_EXTRA = ("torch", "sklearn", "scipy", "matplotlib")
 
 
 def _top_parser() -> argparse.ArgumentParser:
@@ -63,8 +67,15 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         _top_parser().print_help()
         return 0 if argv == [] or argv[0] in ("-h", "--help") else 2
-    args = command_parser(argv[0]).parse_args(argv[1:])
-    return int(args._run(args) or 0)
+    try:
+        args = command_parser(argv[0]).parse_args(argv[1:])
+        return int(args._run(args) or 0)
+    except ModuleNotFoundError as exc:
+        if exc.name not in TRAIN_EXTRA:
+            raise
+        print(f"rca {argv[0]}: needs {exc.name}, from the train extra: "
+              f"pip install 'rca-nav[train]'", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -345,6 +345,8 @@ class PlannerStatus(Stamped):
     reason: str = ""
     distance_to_goal: float | None = None
     free_paths: int = Field(default=0, ge=0)
+    costmap_stamp: int | None = Field(default=None, description=(
+        "stamp of the newest costmap this cycle planned with (its camera frame's stamp)"))
 
 
 class EStop(Stamped):

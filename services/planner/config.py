@@ -20,6 +20,7 @@ class PlannerSettings(Section):
     max_yaw_accel: float = Field(default=1.5, gt=0, description="rad/s^2")
     max_yaw_jerk: float = Field(default=6.0, gt=0, description="rad/s^3")
     stop_accel: float = Field(default=1.2, gt=0, description="m/s^2 when stopping for safety")
+    stop_jerk: float = Field(default=6.0, gt=0, description="m/s^3 when stopping for safety")
     comfort_weight: float = Field(default=4.0, ge=0, description="cost along the path")
     dir_weight: float = Field(default=1.0, ge=0, description="toward the goal, per rad")
     unknown_cost: float = Field(default=0.4, ge=0, le=1)

@@ -122,21 +122,23 @@ class Smoother:
         self.value = 0.0
         self.rate = 0.0
 
-    def step(self, target: float, dt: float, accel: float | None = None) -> float:
+    def step(self, target: float, dt: float, accel: float | None = None,
+             jerk: float | None = None) -> float:
         """Advance one command period, integrated in 5 ms sub-steps so that the braking
         curve lands on the target instead of overshooting it."""
         a_max = accel or self.accel
+        j_max = jerk or self.jerk
         n = max(1, int(round(dt / 0.005)))
         h = dt / n
         for _ in range(n):
             dist = target - self.value
-            if abs(dist) < 1e-4 and abs(self.rate) <= self.jerk * h:
+            if abs(dist) < 1e-4 and abs(self.rate) <= j_max * h:
                 self.value, self.rate = target, 0.0
                 continue
             want = float(np.clip(dist / 0.25, -a_max, a_max))   # approach in about 0.25 s
-            brake = math.sqrt(2 * self.jerk * abs(dist))         # what can still be taken out
+            brake = math.sqrt(2 * j_max * abs(dist))         # what can still be taken out
             want = float(np.clip(want, -brake, brake))
-            self.rate += float(np.clip(want - self.rate, -self.jerk * h, self.jerk * h))
+            self.rate += float(np.clip(want - self.rate, -j_max * h, j_max * h))
             self.rate = float(np.clip(self.rate, -a_max, a_max))
             self.value += self.rate * h
         return self.value
@@ -280,7 +282,7 @@ class PlannerCore:
     def _stop(self, stamp: int, reason: str, state: str = "stopped", dt: float = 0.05,
               urgent: bool = True):
         """Slow to a stop: briskly (``stop_accel``) for safety, smoothly otherwise."""
-        v = self.v.step(0.0, dt, self.s.stop_accel if urgent else None)
+        v = self.v.step(0.0, dt, *((self.s.stop_accel, self.s.stop_jerk) if urgent else ()))
         w = self.w.step(0.0, dt)
         return [self._cmd(stamp, v, w), self._status(stamp, state, reason)]
 
@@ -387,7 +389,8 @@ class PlannerCore:
             distance = math.hypot(self.goal.point.x - self.state.position.x,
                                   self.goal.point.y - self.state.position.y)
         return m.PlannerStatus(header=m.Header(stamp=stamp, frame_id="odom"), state=state,
-                               reason=reason, distance_to_goal=distance, free_paths=free)
+                               reason=reason, distance_to_goal=distance, free_paths=free,
+                               costmap_stamp=self.last_costmap)
 
 
 def _to_odom(pose, bx, by):

@@ -1,0 +1,1 @@
+"""``rca up``: the whole stack on one machine, supervised."""

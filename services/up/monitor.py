@@ -1,0 +1,99 @@
+"""What ``rca up`` and ``rca status`` show: a pure core fed the stack's messages.
+
+It keeps the newest stats per service, the terrain's backend and rate, the ride
+comfort, where the chair is and how far its goal is; ``line()`` is the one-line
+live status, ``summary()`` the end of a run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from shared import messages as m
+
+SERVICES = ("sim", "estimator", "terrain", "planner", "recorder")
+MAIN_KEY = {"sim": "sensors/imu", "estimator": "state", "terrain": "terrain/costmap",
+            "planner": "cmd_vel", "recorder": None}
+STALE_S = 3.0          # stats older than this (by the monitor's sensor clock) mean "down"
+
+
+@dataclass
+class StackMonitor:
+    services: tuple[str, ...] = SERVICES
+    stats: dict[str, m.Stats] = field(default_factory=dict)
+    stats_at: dict[str, int] = field(default_factory=dict)
+    backend: str = "?"
+    costmaps: int = 0
+    first_costmap: int | None = None
+    last_costmap: int | None = None
+    comfort: m.Comfort | None = None
+    truth: m.GroundTruth | None = None
+    status: m.PlannerStatus | None = None
+    trajectory: list = field(default_factory=list)
+    curb: bool = False
+    now: int = 0                       # newest sensor stamp seen, ns
+
+    def on(self, name: str, msg) -> None:
+        stamp = msg.header.stamp
+        self.now = max(self.now, stamp)
+        if isinstance(msg, m.Stats):
+            self.stats[msg.service] = msg
+            self.stats_at[msg.service] = stamp
+        elif isinstance(msg, m.Costmap):
+            self.backend = msg.backend
+            self.costmaps += 1
+            self.first_costmap = self.first_costmap if self.first_costmap is not None else stamp
+            self.last_costmap = stamp
+        elif isinstance(msg, m.Comfort):
+            self.comfort = msg
+        elif isinstance(msg, m.GroundTruth):
+            self.truth = msg
+            self.curb |= msg.blocked
+            self.trajectory.append((msg.pose.position.x, msg.pose.position.y))
+        elif isinstance(msg, m.PlannerStatus):
+            self.status = msg
+
+    def up(self, service: str, alive: set[str] | None = None) -> bool:
+        if alive is not None:
+            return service in alive
+        at = self.stats_at.get(service)
+        return at is not None and (self.now - at) * 1e-9 < STALE_S
+
+    def rate(self, service: str) -> float | None:
+        st, key = self.stats.get(service), MAIN_KEY.get(service)
+        if st is None or key is None:
+            return None
+        ks = st.keys.get(key)
+        return ks.rate_hz if ks else None
+
+    def line(self, alive: set[str] | None = None, goal: tuple[float, float] | None = None
+             ) -> str:
+        parts = [f"t {self.now * 1e-9:6.1f} s"]
+        for s in self.services:
+            r = self.rate(s)
+            mark = "up" if self.up(s, alive) else "DOWN"
+            parts.append(f"{s} {mark}" + (f" {r:.0f} Hz" if r else ""))
+        ter = self.stats.get("terrain")
+        lat = f" p99 {ter.latency_p99_ms:.0f} ms" if ter and ter.latency_p99_ms else ""
+        parts.append(f"terrain {self.backend}{lat}")
+        if self.comfort:
+            w = self.comfort.window
+            parts.append(f"PMI z {w.z:.2f} roll {w.roll:.2f} pitch {w.pitch:.2f}")
+        if goal and self.truth:
+            p = self.truth.pose.position
+            parts.append(f"goal {math.hypot(goal[0] - p.x, goal[1] - p.y):.1f} m")
+        if self.status:
+            parts.append(self.status.state)
+        return " | ".join(parts)
+
+    def summary(self, reached: bool, t_goal: float | None) -> list[str]:
+        out = [f"goal {'reached' if reached else 'NOT reached'}"
+               + (f" after {t_goal:.1f} s of sim time" if reached and t_goal else "")
+               + ("; a curb was touched" if self.curb else ""),
+               f"backend {self.backend}: {self.costmaps} costmaps"]
+        if self.comfort:
+            s = self.comfort.session
+            out.append(f"ride comfort, session PMI: z {s.z:.2f}  roll {s.roll:.2f}  "
+                       f"pitch {s.pitch:.2f}  yaw {s.yaw:.2f}")
+        return out

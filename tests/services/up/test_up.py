@@ -1,0 +1,178 @@
+"""``rca up`` end to end: real processes on a real Zenoh router, supervised."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.recorder.mcapio import info, read_metadata
+from shared import messages as m
+from shared.bus import Bus
+from tests.conftest import free_port, loopback_config, wait_until
+
+SCENE = str(Path(__file__).parents[2] / "data" / "short_drive.toml")
+ROOT = Path(__file__).parents[3]
+
+
+def _up(tmp_path, endpoint, *extra):
+    log = open(tmp_path / "up.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--scenario", SCENE,
+                             "--router", endpoint, "--timeout", "120", *extra],
+                            stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    return proc, log
+
+
+def _stack_pids(endpoint) -> dict[str, int]:
+    """The stack's processes, found by the router endpoint on their command lines."""
+    out = {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        args = [c.decode(errors="replace") for c in cmd]
+        if "services.cli" in args and any(endpoint in a for a in args):
+            i = args.index("services.cli")
+            if len(args) > i + 1 and args[i + 1] != "up":
+                out[args[i + 1]] = int(pid)
+    return out
+
+
+class Watch:
+    """The test's own view of the bus."""
+
+    def __init__(self, endpoint):
+        self.bus = Bus(loopback_config(connect=endpoint, mode="client"), "test-watch",
+                       stats=False, wait_s=20)
+        self.costmaps, self.status, self.cmds, self.truth = [], [], [], []
+        self.bus.subscribe("terrain/costmap", self.costmaps.append)
+        self.bus.subscribe("planner/status", self.status.append)
+        self.bus.subscribe("cmd_vel", self.cmds.append)
+        self.bus.subscribe("sim/ground_truth", self.truth.append)
+
+    def driving(self):
+        return any(s.state == "driving" for s in self.status[-5:])
+
+    def close(self):
+        self.bus.close()
+
+
+@pytest.fixture
+def endpoint():
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, endpoint):
+    proc, log = _up(tmp_path, endpoint, "--backend", "geometric", "--record",
+                    str(tmp_path / "rec"))
+    watch = None
+    try:
+        assert wait_until(lambda: os.path.exists(tmp_path / "up.log") and
+                          "the stack is up" in (tmp_path / "up.log").read_text(), 60)
+        watch = Watch(endpoint)
+        assert wait_until(watch.driving, 30)
+        status = subprocess.run([sys.executable, "-m", "services.cli", "status", "--connect",
+                                 endpoint, "--wait", "1.5"], capture_output=True, text=True,
+                                cwd=ROOT, timeout=30)
+        assert status.returncode == 0, status.stdout + status.stderr
+        for service in ("estimator", "terrain", "planner", "recorder", "sim"):
+            assert any(line.startswith(service) and " yes " in line
+                       for line in status.stdout.splitlines()), status.stdout
+        assert "terrain backend: geometric" in status.stdout
+        swap = subprocess.run([sys.executable, "-m", "services.cli", "backend", "rca",
+                               "--connect", endpoint], capture_output=True, text=True,
+                              cwd=ROOT, timeout=60)
+        assert swap.returncode == 0, swap.stdout + swap.stderr
+        assert proc.wait(timeout=120) == 0, (tmp_path / "up.log").read_text()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+        if watch:
+            watch.close()
+        log.close()
+    names = [c.backend for c in watch.costmaps]
+    assert "geometric" in names and "rca" in names
+    first_rca = names.index("rca")
+    stamps = [c.header.stamp for c in watch.costmaps]
+    # costmaps kept flowing through the swap: no gap longer than 2 frames (5 Hz)
+    assert max(b - a for a, b in zip(stamps[first_rca - 5:], stamps[first_rca - 4:])) < 0.45e9
+    text = (tmp_path / "up.log").read_text()
+    assert "goal reached" in text and "rca replay" in text
+    [path] = list((tmp_path / "rec").glob("*.mcap"))
+    got = info([path])
+    keys = {k.split("/", 2)[2] for k in got.channels}
+    for key in ("sensors/imu", "sensors/camera/image", "sensors/camera/info", "sensors/points",
+                "odom", "clock", "sim/ground_truth", "state", "state/spectrum", "comfort",
+                "terrain/costmap", "terrain/image_cost", "goal", "cmd_vel", "planner/path",
+                "planner/status", "stats/terrain", "stats/planner"):
+        assert key in keys, key
+    assert got.complete
+
+
+def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resumes(
+        tmp_path, endpoint):
+    proc, log = _up(tmp_path, endpoint, "--backend", "geometric")
+    watch = None
+    try:
+        assert wait_until(lambda: "the stack is up" in (tmp_path / "up.log").read_text(), 60)
+        watch = Watch(endpoint)
+        assert wait_until(lambda: watch.driving() and len(watch.costmaps) > 5, 30)
+        os.kill(_stack_pids(endpoint)["terrain"], signal.SIGKILL)
+        last = watch.costmaps[-1].header.stamp
+        assert wait_until(lambda: any(s.state == "stopped" and "costmap" in s.reason
+                                      for s in watch.status if s.header.stamp > last), 10)
+        stop = next(s for s in watch.status if s.header.stamp > last and s.state == "stopped")
+        # the planner stops within its 0.5 s costmap timeout (plus one 20 Hz cycle)
+        assert stop.header.stamp - last <= 0.55e9
+        assert wait_until(lambda: "terrain exited" in (tmp_path / "up.log").read_text(), 10)
+        assert wait_until(lambda: any(c.header.stamp > last for c in watch.costmaps), 30)
+        back = next(c.header.stamp for c in watch.costmaps if c.header.stamp > last)
+        assert proc.wait(timeout=120) == 0, (tmp_path / "up.log").read_text()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+        if watch:
+            watch.close()
+        log.close()
+    # while the terrain was down the chair braked toward a stand: hardly faster than when
+    # the planner saw the costmap go stale, then at its stop deceleration (1.2 m/s²)
+    down = [c for c in watch.cmds if stop.header.stamp <= c.header.stamp < back]
+    speeds = [c.twist.linear.x for c in down]
+    peak = int(np.argmax(speeds))
+    assert speeds[peak] <= speeds[0] + 0.05
+    dt = (down[-1].header.stamp - down[peak].header.stamp) * 1e-9
+    assert all(b <= a + 1e-9 for a, b in zip(speeds[peak:], speeds[peak + 1:]))
+    assert speeds[-1] == 0.0 or dt < 0.4 or (speeds[peak] - speeds[-1]) / dt > 0.8
+    assert "restarted (1/3)" in (tmp_path / "up.log").read_text()
+
+
+def test_sigint_stops_every_process_and_closes_the_recording(tmp_path, endpoint):
+    proc, log = _up(tmp_path, endpoint, "--backend", "geometric", "--record",
+                    str(tmp_path / "rec"))
+    try:
+        assert wait_until(lambda: "the stack is up" in (tmp_path / "up.log").read_text(), 60)
+        assert wait_until(lambda: set(_stack_pids(endpoint)) >= {"router", "estimator",
+                                                                 "terrain", "planner",
+                                                                 "recorder", "sim"}, 20)
+        time.sleep(3)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log.close()
+    assert wait_until(lambda: not _stack_pids(endpoint), 5), _stack_pids(endpoint)
+    [path] = list((tmp_path / "rec").glob("*.mcap"))
+    _, complete = read_metadata(path)
+    assert complete
+    assert info([path]).channels
+    assert "every process stopped" in (tmp_path / "up.log").read_text()
