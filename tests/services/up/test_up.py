@@ -19,12 +19,35 @@ SCENE = str(Path(__file__).parents[2] / "data" / "short_drive.toml")
 ROOT = Path(__file__).parents[3]
 
 
-def _up(tmp_path, endpoint, *extra):
-    log = open(tmp_path / "up.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--scenario", SCENE,
-                             "--router", endpoint, "--timeout", "120", *extra],
-                            stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-    return proc, log
+class Up:
+    """``rca up`` on the short scene as a child process, with the test's own view of the bus;
+    whatever happens, it is stopped at the end."""
+
+    def __init__(self, tmp_path, endpoint, *extra):
+        self.log_path = tmp_path / "up.log"
+        self.endpoint = endpoint
+        self._log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", "up", "--scenario", SCENE, "--router",
+             endpoint, "--timeout", "120", *extra],
+            stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT)
+        self.watch = None
+
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+    def __enter__(self):
+        assert wait_until(lambda: "the stack is up" in self.log(), 60), self.log()
+        self.watch = Watch(self.endpoint)
+        return self
+
+    def __exit__(self, *exc):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            self.proc.wait(timeout=30)
+        if self.watch:
+            self.watch.close()
+        self._log.close()
 
 
 def _stack_pids(endpoint) -> dict[str, int]:
@@ -70,13 +93,9 @@ def endpoint():
 
 
 def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, endpoint):
-    proc, log = _up(tmp_path, endpoint, "--backend", "geometric", "--record",
-                    str(tmp_path / "rec"))
-    watch = None
-    try:
-        assert wait_until(lambda: os.path.exists(tmp_path / "up.log") and
-                          "the stack is up" in (tmp_path / "up.log").read_text(), 60)
-        watch = Watch(endpoint)
+    with Up(tmp_path, endpoint, "--backend", "geometric", "--record",
+            str(tmp_path / "rec")) as up:
+        watch = up.watch
         assert wait_until(watch.driving, 30)
         status = subprocess.run([sys.executable, "-m", "services.cli", "status", "--connect",
                                  endpoint, "--wait", "1.5"], capture_output=True, text=True,
@@ -90,21 +109,14 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
                                "--connect", endpoint], capture_output=True, text=True,
                               cwd=ROOT, timeout=60)
         assert swap.returncode == 0, swap.stdout + swap.stderr
-        assert proc.wait(timeout=120) == 0, (tmp_path / "up.log").read_text()
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=30)
-        if watch:
-            watch.close()
-        log.close()
+        assert up.proc.wait(timeout=120) == 0, up.log()
     names = [c.backend for c in watch.costmaps]
     assert "geometric" in names and "rca" in names
     first_rca = names.index("rca")
     stamps = [c.header.stamp for c in watch.costmaps]
     # costmaps kept flowing through the swap: no gap longer than 2 frames (5 Hz)
     assert max(b - a for a, b in zip(stamps[first_rca - 5:], stamps[first_rca - 4:])) < 0.45e9
-    text = (tmp_path / "up.log").read_text()
+    text = up.log()
     assert "goal reached" in text and "rca replay" in text
     [path] = list((tmp_path / "rec").glob("*.mcap"))
     got = info([path])
@@ -119,11 +131,8 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
 
 def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resumes(
         tmp_path, endpoint):
-    proc, log = _up(tmp_path, endpoint, "--backend", "geometric")
-    watch = None
-    try:
-        assert wait_until(lambda: "the stack is up" in (tmp_path / "up.log").read_text(), 60)
-        watch = Watch(endpoint)
+    with Up(tmp_path, endpoint, "--backend", "geometric") as up:
+        watch = up.watch
         assert wait_until(lambda: watch.driving() and len(watch.costmaps) > 5, 30)
         os.kill(_stack_pids(endpoint)["terrain"], signal.SIGKILL)
         last = watch.costmaps[-1].header.stamp
@@ -132,17 +141,10 @@ def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resum
         stop = next(s for s in watch.status if s.header.stamp > last and s.state == "stopped")
         # the planner stops within its 0.5 s costmap timeout (plus one 20 Hz cycle)
         assert stop.header.stamp - last <= 0.55e9
-        assert wait_until(lambda: "terrain exited" in (tmp_path / "up.log").read_text(), 10)
+        assert wait_until(lambda: "terrain exited" in up.log(), 10)
         assert wait_until(lambda: any(c.header.stamp > last for c in watch.costmaps), 30)
         back = next(c.header.stamp for c in watch.costmaps if c.header.stamp > last)
-        assert proc.wait(timeout=120) == 0, (tmp_path / "up.log").read_text()
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=30)
-        if watch:
-            watch.close()
-        log.close()
+        assert up.proc.wait(timeout=120) == 0, up.log()
     # while the terrain was down the chair braked toward a stand: hardly faster than when
     # the planner saw the costmap go stale, then at its stop deceleration (1.2 m/s²)
     down = [c for c in watch.cmds if stop.header.stamp <= c.header.stamp < back]
@@ -152,27 +154,21 @@ def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resum
     dt = (down[-1].header.stamp - down[peak].header.stamp) * 1e-9
     assert all(b <= a + 1e-9 for a, b in zip(speeds[peak:], speeds[peak + 1:]))
     assert speeds[-1] == 0.0 or dt < 0.4 or (speeds[peak] - speeds[-1]) / dt > 0.8
-    assert "restarted (1/3)" in (tmp_path / "up.log").read_text()
+    assert "restarted (1/3)" in up.log()
 
 
 def test_sigint_stops_every_process_and_closes_the_recording(tmp_path, endpoint):
-    proc, log = _up(tmp_path, endpoint, "--backend", "geometric", "--record",
-                    str(tmp_path / "rec"))
-    try:
-        assert wait_until(lambda: "the stack is up" in (tmp_path / "up.log").read_text(), 60)
+    with Up(tmp_path, endpoint, "--backend", "geometric", "--record",
+            str(tmp_path / "rec")) as up:
         assert wait_until(lambda: set(_stack_pids(endpoint)) >= {"router", "estimator",
                                                                  "terrain", "planner",
                                                                  "recorder", "sim"}, 20)
         time.sleep(3)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 130
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        log.close()
+        up.proc.send_signal(signal.SIGINT)
+        assert up.proc.wait(timeout=60) == 130
     assert wait_until(lambda: not _stack_pids(endpoint), 5), _stack_pids(endpoint)
     [path] = list((tmp_path / "rec").glob("*.mcap"))
     _, complete = read_metadata(path)
     assert complete
     assert info([path]).channels
-    assert "every process stopped" in (tmp_path / "up.log").read_text()
+    assert "every process stopped" in up.log()
