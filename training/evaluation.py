@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import csv
 import json
+import math
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -164,6 +166,86 @@ def run_lockstep(scene, backend: str, seed: int, models: dict[str, str], limit_s
         if writer is not None:
             writer.close()
     return result_of(scene, backend, seed, "lockstep", run)
+
+
+def run_zenoh(scene, backend: str, seed: int, models: dict[str, str], limit_s: float,
+              scenario: str | None = None, speed: float = 1.0) -> RunResult:
+    """The same run through the real processes: ``rca up`` on a router of its own, watched
+    from here on the bus."""
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    from services.sim.world import World
+    from shared.bus import Bus
+    from shared.config import load_config
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    run = SimpleNamespace(imu=[], commands=[], trajectory=[], reached=False, curb_contacts=0,
+                          seconds=0.0, status="", world=World(scene, seed))
+    lock = threading.Lock()
+    blocked = [False]
+
+    def on_state(o):
+        with lock:
+            run.imu.append((o.header.stamp, o.linear_acceleration.z, o.angular_velocity.x,
+                            o.angular_velocity.y, o.angular_velocity.z))
+
+    def on_truth(t):
+        with lock:
+            if t.blocked and not blocked[0]:
+                run.curb_contacts += 1
+            blocked[0] = t.blocked
+            p = t.pose.position
+            if not run.trajectory or math.hypot(p.x - run.trajectory[-1][0],
+                                                p.y - run.trajectory[-1][1]) > 0.05:
+                run.trajectory.append((p.x, p.y))
+            run.seconds = t.header.stamp * 1e-9
+
+    def on_status(st):
+        run.status = f"{st.state}: {st.reason}"
+
+    with tempfile.TemporaryDirectory() as tmp:
+        config = Path(tmp) / "eval.toml"
+        config.write_text("[terrain.models]\n" + "".join(
+            f'{k} = "{Path(v).resolve()}"\n' for k, v in models.items()))
+        log = open(Path(tmp) / "up.log", "w+")
+        up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--scenario",
+                               scenario or scene.name, "--backend", backend, "--seed", str(seed),
+                               "--router", endpoint, "--speed", str(speed), "--timeout",
+                               str(limit_s / speed + 30), "--config", str(config)],
+                              stdout=log, stderr=subprocess.STDOUT)
+        cfg = load_config(env={})
+        cfg.zenoh.mode, cfg.zenoh.connect = "client", [endpoint]
+        try:
+            with Bus(cfg, "eval", stats=False, wait_s=30) as bus:
+                bus.subscribe("state", on_state)
+                bus.subscribe("sim/ground_truth", on_truth)
+                bus.subscribe("planner/status", on_status, keep=1)
+                bus.subscribe("cmd_vel", lambda c: run.commands.append(
+                    (c.header.stamp, c.twist.linear.x, c.twist.angular.z)))
+                code = up.wait(timeout=limit_s / speed + 120)
+                time.sleep(0.2)
+        finally:
+            if up.poll() is None:
+                up.kill()
+                up.wait()
+            log.seek(0)
+            text = log.read()
+            log.close()
+    got = re.search(r"goal reached after ([0-9.]+) s", text)
+    run.reached = got is not None
+    if got:
+        run.seconds = float(got.group(1))
+    elif code not in (0, 1):
+        raise RuntimeError(f"rca up exited {code}: {text[-2000:]}")
+    return result_of(scene, backend, seed, "zenoh", run)
 
 
 # --- the report -------------------------------------------------------------------------------

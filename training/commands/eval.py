@@ -61,10 +61,10 @@ def run(args: argparse.Namespace) -> int:
     names = args.scenario or ([QUICK_SCENE] if args.quick else list(ev.SCENES))
     runs = 1 if args.quick else args.runs
     try:
-        scenes = {}
+        scenes, sources = {}, {}
         for n in names:
             scene = scenarios.load(n)
-            scenes[scene.name] = scene
+            scenes[scene.name], sources[scene.name] = scene, n
     except (ConfigError, ValueError, OSError) as exc:
         print(f"rca eval: {exc}", file=sys.stderr)
         return 2
@@ -92,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
                 t = time.monotonic()
                 try:
                     if args.transport == "zenoh":
-                        r = ev.run_zenoh(scene, backend, seed, models, args.limit)
+                        r = ev.run_zenoh(scene, backend, seed, models, args.limit,
+                                         sources[name])
                     else:
                         r = ev.run_lockstep(scene, backend, seed, models, args.limit,
                                             record / f"{name}_{backend}_{seed}.mcap"
