@@ -1,4 +1,5 @@
 # make demo   the main job        make test   the whole test suite        make bench   benchmarks
+# make models   record the training drives and train the shipped models again
 # Each target creates .venv and installs what it needs on first use; later runs skip that.
 
 PYTHON ?= python3
@@ -6,7 +7,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench models clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,6 +25,13 @@ test: $(STAMP)
 bench: $(STAMP)
 	@set -e; for f in bench/[a-z]*.py; do \
 		echo "== $$f"; $(PY) -m bench.$$(basename $$f .py); done
+
+# the shipped models: two simulated training drives, then the paper's settings (~25 min, 2 cores)
+models: $(STAMP)
+	$(PY) -m services.cli sim --scenario collect --seed 0 --jpeg 90 --record sessions/collect_s0.mcap
+	$(PY) -m services.cli sim --scenario collect --seed 1 --jpeg 90 --record sessions/collect_s1.mcap
+	$(PY) -m services.cli train all sessions/collect_s0.mcap sessions/collect_s1.mcap \
+		-o models --profile paper
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -66,12 +66,13 @@ def export(module: torch.nn.Module, path: str | Path, outputs: list[str], input_
 
 
 def contract_metadata(kind: str, patch_size: int, input_size: int, mean, std, outputs: dict,
-                      digest: str, metrics: dict, config: dict, **extra) -> dict[str, str]:
+                      digest: str, metrics: dict, config: dict, trained_at: str | None = None,
+                      **extra) -> dict[str, str]:
     meta = {"rca.contract": "1", "rca.kind": kind, "rca.patch_size": str(patch_size),
             "rca.input_size": str(input_size),
             "rca.normalization": json.dumps({"mean": list(mean), "std": list(std)}),
             "rca.outputs": json.dumps(outputs), "rca.data_digest": digest,
             "rca.metrics": json.dumps(metrics), "rca.config": json.dumps(config),
-            "rca.commit": commit()}
+            "rca.commit": trained_at or commit()}
     meta.update({k: json.dumps(v) for k, v in extra.items()})
     return meta

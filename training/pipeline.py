@@ -52,6 +52,8 @@ class Pipeline:
         self.classes = sorted({c for c in self.labels[self.split.train] if c})
         self._inputs: dict[int, torch.Tensor] = {}
         self.mean, self.std = patch_norm(ds.patches, self.split.train)
+        from training.export import commit
+        self.commit = commit()          # when training starts, not when the export runs
 
     # --- helpers ---------------------------------------------------------------------------
 
@@ -243,7 +245,7 @@ class Pipeline:
             "rca", patch, s.model.input_size, self.mean, self.std,
             {"cost": "traversal cost in [0, 1]", "spectrum": "predicted amplitude spectra, "
              "roll rate | pitch rate | accel z, 129 bins each"},
-            self.ds.digest, _finite(metrics), asdict(s),
+            self.ds.digest, _finite(metrics), asdict(s), self.commit,
             **{"rca.cost_table": self.costs()["table"]})
         results["rca"] = export(served, out / "rca.onnx", ["cost", "spectrum"],
                                 s.model.input_size, meta,
@@ -255,7 +257,7 @@ class Pipeline:
             meta = contract_metadata(
                 "semantic", patch, s.semantic.input_size, self.mean, self.std,
                 {"logits": "terrain class scores"}, self.ds.digest, _finite(sm["metrics"]),
-                asdict(s), **{"rca.classes": self.classes,
+                asdict(s), self.commit, **{"rca.classes": self.classes,
                               "rca.class_costs": sm["metrics"]["class_costs"]})
             results["semantic"] = export(snet, out / "semantic.onnx", ["logits"],
                                          s.semantic.input_size, meta,

@@ -32,3 +32,5 @@ class PlannerSettings(Section):
     costmap_timeout: float = Field(default=0.5, gt=0)
     state_timeout: float = Field(default=0.2, gt=0)
     goal_tolerance: float = Field(default=0.3, gt=0)
+    final_approach: float = Field(default=1.0, ge=0, description=(
+        "m: this close to a goal point, head straight at it when the way is free"))

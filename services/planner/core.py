@@ -313,6 +313,10 @@ class PlannerCore:
             msgs = self._stop(stamp, "every path is blocked", dt=dt)
             return msgs[:1] + [self._status(stamp, "stopped", "every path is blocked", distance)]
         path, mean_cost, free = choice
+        if distance is not None and distance < s.final_approach:
+            path = self._approach(x, y, yaw, stamp, dx, dy) if goal.point is not None \
+                else None
+            path = choice[0] if path is None else path
         v_cmd, w_cmd = self._pursue(path, mean_cost, distance)
         v = self.v.step(v_cmd, dt)
         w = self.w.step(w_cmd, dt)
@@ -348,6 +352,22 @@ class PlannerCore:
             best = int(np.argmin(score))
             return pts[best], float(cost[best]), int(free.sum())
         return None
+
+    def _approach(self, x, y, yaw, stamp, dx, dy) -> np.ndarray | None:
+        """The last metre: straight at the goal (base frame points) when that line is free.
+        The path library's short paths no longer point at a goal off to the side."""
+        c, sn = math.cos(yaw), math.sin(yaw)
+        bx, by = c * dx + sn * dy, -sn * dx + c * dy
+        n = max(2, int(math.ceil(math.hypot(bx, by) / 0.1)) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        line = np.column_stack([bx * t, by * t])
+        d = np.array([bx, by]) / max(math.hypot(bx, by), 1e-9)
+        side = np.array([-d[1], d[0]])
+        foot = line[:, None, :] + side[None, None, :] * self._lateral[None, :, None]
+        fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
+        blocked = self.obstacle.read(fx.astype(np.float32), fy.astype(np.float32), stamp,
+                                     int(self.s.decay_time * 1e9), default=0.0) > 0.5
+        return None if blocked.any() else line
 
     def _footprint(self, scale: float) -> np.ndarray:
         """The swept footprint of every path at a scale (paths x points x lateral x 2),

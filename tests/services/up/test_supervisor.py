@@ -1,0 +1,66 @@
+"""The supervisor and the status monitor, without the stack."""
+
+import sys
+import time
+
+import numpy as np
+
+from services.up.monitor import StackMonitor
+from services.up.supervisor import Spec, Supervisor
+from shared import messages as m
+from tests.conftest import wait_until
+
+
+def test_a_crashing_child_is_restarted_up_to_the_limit():
+    events = []
+    sup = Supervisor([Spec("crasher", [sys.executable, "-c", "raise SystemExit(3)"]),
+                      Spec("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])],
+                     max_restarts=2, log=events.append)
+    sup.start()
+    try:
+        assert wait_until(lambda: bool(sup.poll() or True) and sup.children["crasher"].gave_up,
+                          10)
+        assert sup.children["crasher"].restarts == 2
+        assert sup.children["crasher"].exits == [3, 3, 3]
+        assert any("giving up" in e for e in events)
+        assert sup.running("sleeper")
+    finally:
+        t = time.monotonic()
+        codes = sup.stop(timeout=5)
+    assert codes["sleeper"] != 0 and not sup.running("sleeper")      # SIGTERM
+    assert time.monotonic() - t < 5
+    assert sup.poll() == []                                          # no restarts once stopping
+
+
+def test_a_child_that_ignores_sigterm_is_killed():
+    sup = Supervisor([Spec("stubborn", [sys.executable, "-c",
+                                        "import signal, time\n"
+                                        "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+                                        "print('ready', flush=True)\n"
+                                        "time.sleep(60)"])], log=lambda e: None)
+    sup.start()
+    time.sleep(0.5)
+    codes = sup.stop(timeout=0.5)
+    assert codes["stubborn"] == -9
+
+
+def _stats(service, stamp, rate):
+    return m.Stats(header=m.Header(stamp=stamp), service=service, interval_s=1.0,
+                   keys={"terrain/costmap": m.KeyStats(rate_hz=rate)}, latency_p99_ms=12.0)
+
+
+def test_the_status_line_and_summary_say_what_runs():
+    mon = StackMonitor(services=("terrain", "planner"))
+    mon.on("stats/terrain", _stats("terrain", 5_000_000_000, 5.0))
+    mon.on("terrain/costmap", m.Costmap(header=m.Header(stamp=5_000_000_000), resolution=0.1,
+                                        origin_x=0, origin_y=0, cost=np.full((1, 1), 0.5, np.float32), backend="rca",
+                                        model_id="rca.onnx@x"))
+    mon.on("sim/ground_truth", m.GroundTruth(header=m.Header(stamp=5_100_000_000),
+                                             pose=m.Pose(position=m.Vector3(x=1, y=1),
+                                                         orientation=m.Quaternion(w=1)),
+                                             terrain_class="asphalt", region="r"))
+    line = mon.line(goal=(4.0, 5.0))
+    assert "terrain up 5 Hz" in line and "planner DOWN" in line
+    assert "terrain rca p99 12 ms" in line and "goal 5.0 m" in line
+    assert mon.line(alive={"planner"}).count("DOWN") == 1           # liveliness wins
+    assert mon.summary(True, 12.5)[0] == "goal reached after 12.5 s of sim time"
