@@ -26,6 +26,7 @@ from training.sessions import DatasetError
 
 log = logging.getLogger("rca.train")
 PURE = 0.999            # windows all on one class count for the clustering metrics
+SHAPES = ("ramp", "curb")   # weak labels of shape, not surface: not counted for k
 
 
 def _spearman(a, b) -> tuple[float, float]:
@@ -113,7 +114,8 @@ class Pipeline:
             raise DatasetError("no triplets: the patches all look alike or come from one window")
         net, sia_hist = cl.train_siamese(self.spectra_z, triplets_for_epoch, s, self.work,
                                          self.device, self.progress)
-        k = s.clusters.k or (len(self.classes) if len(self.classes) > 1 else 3)
+        surfaces = [c for c in self.classes if c not in SHAPES]
+        k = s.clusters.k or (len(surfaces) if len(surfaces) > 1 else 3)
         fitted = cl.fit_clusters(net, self.spectra_z, tr, k, s)
         assign = fitted.assign(self.spectra_z)
         metrics = {"k": k, "visual_clusters": int(len(np.unique(visual)))}

@@ -34,7 +34,7 @@ class ClusterSettings:          # the Siamese spectrum encoder, PCA, k-means (pa
     epochs: int = 120           # paper
     batch: int = 64             # paper
     pca: int = 8
-    k: int = 0                  # 0: the number of weak-label classes (3 without labels)
+    k: int = 0                  # 0: the number of weak-label surface classes (3 without)
 
 
 @dataclass
