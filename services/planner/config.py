@@ -32,5 +32,10 @@ class PlannerSettings(Section):
     costmap_timeout: float = Field(default=0.5, gt=0)
     state_timeout: float = Field(default=0.2, gt=0)
     goal_tolerance: float = Field(default=0.3, gt=0)
+    stall_time: float = Field(default=8.0, gt=0, description=(
+        "s of sensor time without coming stall_distance closer to the goal: a stall"))
+    stall_distance: float = Field(default=0.5, gt=0, description="m")
+    stall_comfort_scale: float = Field(default=0.2, ge=0, le=1, description=(
+        "comfort_weight is scaled by this during a stall, until progress resumes"))
     final_approach: float = Field(default=1.0, ge=0, description=(
         "m: this close to a goal point, head straight at it when the way is free"))

@@ -159,9 +159,11 @@ class PlannerCore:
         self.estop = False
         self.last_costmap = None
         self._next_cycle = None
+        self._best: tuple[float, int | None] = (math.inf, None)
         self.v = Smoother(s.max_accel, s.max_jerk)
         self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
-        self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0}
+        self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0,
+                         "stalled_cycles": 0}
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -179,6 +181,7 @@ class PlannerCore:
                                            "header": goal.header.model_copy(
                                                update={"frame_id": "odom"})})
         self.goal = goal
+        self._best = (math.inf, None)        # closest to this goal so far, and when
 
     def on_estop(self, msg: m.EStop) -> None:
         self.estop = msg.engaged
@@ -307,7 +310,8 @@ class PlannerCore:
             distance = None
             goal_dir = goal.heading - yaw
         goal_dir = math.atan2(math.sin(goal_dir), math.cos(goal_dir))
-        choice = self._choose(x, y, yaw, stamp, goal_dir, distance)
+        comfort = s.comfort_weight * self._progress(stamp, distance)
+        choice = self._choose(x, y, yaw, stamp, goal_dir, distance, comfort)
         if choice is None:
             self.counters["blocked"] += 1
             msgs = self._stop(stamp, "every path is blocked", dt=dt)
@@ -327,7 +331,22 @@ class PlannerCore:
                        cost=float(mean_cost)),
                 self._status(stamp, "driving", "", distance, free)]
 
-    def _choose(self, x, y, yaw, stamp, goal_dir, distance):
+    def _progress(self, stamp: int, distance: float | None) -> float:
+        """1, or ``stall_comfort_scale`` while the chair has not come ``stall_distance``
+        closer to a goal point for ``stall_time`` of sensor time: comfort must not keep it
+        circling in a cheap pocket it cannot leave comfortably."""
+        if distance is None:
+            return 1.0
+        best, since = self._best
+        if since is None or distance < best - self.s.stall_distance:
+            self._best = (distance, stamp)
+            return 1.0
+        if stamp - since > self.s.stall_time * 1e9:
+            self.counters["stalled_cycles"] += 1
+            return self.s.stall_comfort_scale
+        return 1.0
+
+    def _choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight):
         s = self.s
         decay = int(s.decay_time * 1e9)
         for scale, rng in SCALES:
@@ -347,7 +366,7 @@ class PlannerCore:
             end = pts[:, -1]
             end_dir = np.arctan2(end[:, 1], end[:, 0])
             turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
-            score = s.comfort_weight * cost + s.dir_weight * turn
+            score = comfort_weight * cost + s.dir_weight * turn
             score[~free] = np.inf
             best = int(np.argmin(score))
             return pts[best], float(cost[best]), int(free.sum())

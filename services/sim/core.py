@@ -45,6 +45,7 @@ MAX_LINEAR = 2.0         # m/s: commands beyond these are refused
 MAX_ANGULAR = 3.0        # rad/s
 TYRE_OFFSETS = (-0.02, 0.0, 0.02)   # m across each tyre: it rests on the highest point
 PATCH_OFFSETS = (-0.0075, 0.0075)   # m along the tyre: its contact patch averages
+WALL_HEIGHT = 0.5                   # m: the edge of the world, for the points
 SINK_DISTANCE = 0.3                 # m rolled over soft ground to sink (or rise) fully
 
 
@@ -305,9 +306,11 @@ class SimCore:
         bx, by = bx.ravel(), by.ravel()
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         wx, wy = self.x + c * bx - s * by, self.y + s * bx + c * by
-        keep = (wx > 0) & (wy > 0) & (wx < self.world.size_x) & (wy < self.world.size_y)
-        wz = self.world.height(wx[keep], wy[keep]) + self.rng.normal(0, 0.005, keep.sum())
-        world = np.column_stack([wx[keep], wy[keep], wz])
+        inside = (wx > 0) & (wy > 0) & (wx < self.world.size_x) & (wy < self.world.size_y)
+        wz = np.full(wx.shape, WALL_HEIGHT)      # the world ends at a wall, as a lidar sees it
+        wz[inside] = self.world.height(wx[inside], wy[inside])
+        wz += self.rng.normal(0, 0.005, wz.shape)
+        world = np.column_stack([wx, wy, wz])
         base = (world - [self.x, self.y, self.z]) @ self.rotation()
         return m.PointCloud(header=self._header("base_link"), points=base.astype(np.float32))
 
