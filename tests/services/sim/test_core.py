@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from services.sim import scenario as scenarios
-from services.sim.core import SimCore
+from services.sim.core import WALL_HEIGHT, SimCore
 from shared import messages as m
 from shared.codec import encode
 from shared.config import ConfigError, load_config
@@ -168,7 +168,12 @@ def test_sensor_rates_and_image_size():
     assert pixels[5].mean(axis=(0,)).argmax() == 2        # sky at the top is blue
     assert pixels[-1].std() > 3                            # textured ground at the bottom
     pts = next(x for x in out if isinstance(x, m.PointCloud)).points
-    assert pts.shape[1] == 3 and len(pts) > 1000 and np.abs(pts[:, 2]).max() < 0.1
+    assert pts.shape[1] == 3 and len(pts) > 1000
+    # flat ground, and beyond the world's edges (3 m to either side of the chair) the wall
+    ground = np.abs(pts[:, 2]) < 0.1
+    wall = np.abs(pts[:, 2] - WALL_HEIGHT) < 0.05
+    assert np.all(ground | wall) and ground.sum() > 1000 and wall.any()
+    assert np.all(np.abs(pts[wall, 1]) > 2.9)
 
 
 def test_points_see_the_curb():
