@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recorder": ("services.recorder.__main__", "record the vehicle's keys to MCAP sessions"),
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),
-    "export": ("services.tools.export", "convert a recording (foxglove: well-known schemas)"),
+    "export": ("services.tools.export", "a recording to Foxglove schemas; trained networks to ONNX"),
     "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
     "train": ("training.commands.train", "train the RCA and semantic models from recordings"),
     "eval": ("training.commands.eval", "closed-loop evaluation: scenes x backends x runs, PMI"),
