@@ -58,16 +58,21 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
 
 
 def test_training_is_deterministic_and_resumes(trained, session, tmp_path):
-    """A second run in the same work folder reuses every step; its models are identical."""
+    """A fresh run gives the same models bit for bit; a run in the same work folder reuses
+    every step."""
     import onnxruntime as ort
 
-    again = tmp_path / "again"
+    fresh, again = tmp_path / "fresh", tmp_path / "again"
+    assert main(["train", "all", str(session), "-o", str(fresh), "--profile", "quick",
+                 "--no-progress"]) == 0
     assert main(["train", "all", str(session), "-o", str(again), "--profile", "quick",
                  "--no-progress", "--work", str(trained / "work")]) == 0
     x = np.random.default_rng(0).normal(size=(4, 3, 32, 32)).astype(np.float32)
-    a = ort.InferenceSession(str(trained / "rca.onnx")).run(None, {"patches": x})
-    b = ort.InferenceSession(str(again / "rca.onnx")).run(None, {"patches": x})
-    np.testing.assert_array_equal(a[0], b[0])
+    want = ort.InferenceSession(str(trained / "rca.onnx")).run(None, {"patches": x})
+    for out in (fresh, again):
+        got = ort.InferenceSession(str(out / "rca.onnx")).run(None, {"patches": x})
+        for a, b in zip(want, got):
+            np.testing.assert_array_equal(a, b)
 
 
 def _write(path: Path, messages) -> Path:
