@@ -130,9 +130,6 @@ class Clustering:
     def codes(self, spectra_z: np.ndarray) -> np.ndarray:
         return predict(self.net.encoder, torch.from_numpy(spectra_z), "cpu").numpy()
 
-    def assign(self, spectra_z: np.ndarray) -> np.ndarray:
-        return self.kmeans.predict(self.pca.transform(self.codes(spectra_z)))
-
 
 def fit_clusters(net, spectra_z: np.ndarray, train: np.ndarray, k: int, s: TrainSettings
                  ) -> Clustering:

@@ -303,7 +303,9 @@ def _pm(v, digits=3) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def write_report(results: list[RunResult], out: Path, scenes: dict, settings: dict) -> Path:
+def write_report(results: list[RunResult], out: Path, scenes: dict, settings: dict
+                 ) -> tuple[Path, dict]:
+    """The report, and the targets as checked in it."""
     import cv2
     import matplotlib
     matplotlib.use("Agg")
@@ -389,7 +391,7 @@ def write_report(results: list[RunResult], out: Path, scenes: dict, settings: di
     lines += ["", "Raw numbers: `runs.csv` (one row per run) and `results.json`.", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
-    return path
+    return path, check
 
 
 # --- the human study ---------------------------------------------------------------------------

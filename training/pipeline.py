@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.common import (patch_norm, pick_device, predict, seed_all, spectrum_targets, split,
-                             to_input)
+from training.common import (SPECTRUM_EPS, patch_norm, pick_device, predict, seed_all,
+                             spectrum_targets, split, to_input)
 from training.dataset import Dataset
 from training.settings import TrainSettings
 from training.sessions import DatasetError
@@ -117,19 +117,19 @@ class Pipeline:
         surfaces = [c for c in self.classes if c not in SHAPES]
         k = s.clusters.k or (len(surfaces) if len(surfaces) > 1 else 3)
         fitted = cl.fit_clusters(net, self.spectra_z, tr, k, s)
-        assign = fitted.assign(self.spectra_z)
-        metrics = {"k": k, "visual_clusters": int(len(np.unique(visual)))}
         codes = fitted.pca.transform(fitted.codes(self.spectra_z))
+        assign = fitted.kmeans.predict(codes)
+        k3 = KMeans(n_clusters=3, n_init=10, random_state=s.seed).fit(codes[tr])
+        metrics = {"k": k, "visual_clusters": int(len(np.unique(visual)))}
         for part, idx in (("train", tr), ("test", self.split.test)):
             rows = self._window_rows(idx)
             rows = rows[(self.ds.columns["purity"][rows] >= PURE) & (self.labels[rows] != "")]
             if len(rows) and len(np.unique(self.labels[rows])) > 1:
                 metrics[part] = cl.scores(self.labels[rows], assign[rows])
-                k3 = KMeans(n_clusters=3, n_init=10, random_state=s.seed).fit(codes[tr])
                 metrics[part + "_k3"] = cl.scores(self.labels[rows], k3.predict(codes[rows]))
-                vis_rows = np.searchsorted(tr, rows[np.isin(rows, tr)])
-                if part == "train" and len(vis_rows):
-                    metrics["visual_only_train"] = cl.scores(self.labels[tr][vis_rows],
+                if part == "train":       # ``visual`` is indexed like ``tr``
+                    vis_rows = np.searchsorted(tr, rows)
+                    metrics["visual_only_train"] = cl.scores(self.labels[rows],
                                                             visual[vis_rows])
         state = {"key": key, "net": fitted.net.state_dict(), "pca": fitted.pca,
                  "kmeans": fitted.kmeans, "assign": assign, "codes": codes[:, :2],
@@ -230,7 +230,6 @@ class Pipeline:
     def export(self, out_dir: str | Path) -> dict:
         from training.export import contract_metadata, export
         from training.nets import CostNet, SemanticNet, ServedCost
-        from training.common import SPECTRUM_EPS
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -109,8 +109,7 @@ def run(args: argparse.Namespace) -> int:
     settings = {"scenes": list(scenes), "backends": args.backends, "runs": runs,
                 "seed": args.seed, "transport": args.transport, "models": models,
                 "limit_s": args.limit, "wall_s": round(time.monotonic() - t0, 1)}
-    path = ev.write_report(results, out, scenes, settings)
-    check = ev.targets(ev.summarise(results))
+    path, check = ev.write_report(results, out, scenes, settings)
     print(f"{path}: every run succeeded: {check['all_succeed']}; RCA lowest PMI in "
           f"{check['rca_lowest_pmi_scenes']} of {len(check['rca_lowest_pmi'])} scenes")
     return 0
