@@ -6,10 +6,11 @@ variable names a field by its path, upper-cased and joined by ``_``:
 ``RCA_VEHICLE_ID``, ``RCA_ZENOH_CONNECT`` (comma-separated list),
 ``RCA_CAMERA_MOUNT_PITCH``, ``RCA_TERRAIN_THREADS``.
 
-Each service owns a section (``[terrain]``, ``[planner]``, ...): the service
-validates it with its own model through :meth:`VehicleConfig.section`, so this
-module stays free of service code.  A bad config raises :class:`ConfigError`
-naming the source and the field's path.
+Each service owns a section (``[terrain]``, ``[planner]``, ...) with its own
+model; :data:`SECTIONS` names each model by import path (imported only when a
+config is loaded), and :func:`load_config` validates every section, the file's
+and the environment's, so a typo anywhere is refused by every command with the
+field's path.  A service reads its section with :meth:`VehicleConfig.section`.
 """
 
 from __future__ import annotations
@@ -28,9 +29,13 @@ from shared.keys import VEHICLE_ID
 
 S = TypeVar("S", bound=BaseModel)
 
-#: the tables a config file may hold besides the shared ones
-SERVICE_SECTIONS = ("router", "sim", "estimator", "terrain", "planner", "recorder", "training",
-                    "eval", "up")
+#: the tables a config file may hold besides the shared ones: name -> "module:Model"
+SECTIONS = {
+    "estimator": "services.estimator.config:EstimatorSettings",
+    "terrain": "services.terrain.config:TerrainSettings",
+    "planner": "services.planner.config:PlannerSettings",
+    "recorder": "services.recorder.config:RecorderSettings",
+}
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 
@@ -93,7 +98,6 @@ class Rates(Section):
     imu_hz: float = Field(default=200.0, gt=0)
     odom_hz: float = Field(default=50.0, gt=0)
     points_hz: float = Field(default=10.0, gt=0)
-    cmd_vel_hz: float = Field(default=20.0, gt=0)
 
 
 class VehicleConfig(Section):
@@ -192,9 +196,9 @@ def load_config(path: str | os.PathLike | None = None,
     for name in list(raw):
         if name in shared:
             continue
-        if name not in SERVICE_SECTIONS:
+        if name not in SECTIONS:
             raise ConfigError(f"{source}: {name}: unknown section (known: "
-                              f"{', '.join(sorted(shared | set(SERVICE_SECTIONS)))})")
+                              f"{', '.join(sorted(shared | set(SECTIONS)))})")
         if not isinstance(raw[name], dict):
             raise ConfigError(f"{source}: {name}: must be a table")
         sections[name] = raw.pop(name)
@@ -202,4 +206,17 @@ def load_config(path: str | os.PathLike | None = None,
     cfg = _validate(VehicleConfig, raw, source, from_env)
     cfg.sections = sections
     cfg.source = source
+    for name, model in section_models().items():
+        cfg.section(name, model, env)       # refuse a bad section now, in every command
     return cfg
+
+
+def section_models() -> dict[str, type[BaseModel]]:
+    """The model of every section in :data:`SECTIONS`."""
+    import importlib
+
+    out = {}
+    for name, ref in SECTIONS.items():
+        module, _, attr = ref.partition(":")
+        out[name] = getattr(importlib.import_module(module), attr)
+    return out

@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -24,9 +23,7 @@ from shared.comfort import session_pmi
 
 SCENES = ("scene1_curb_ramp", "scene2_tactile", "scene3_grass_shortcut",
           "scene4_grass_shortcut_b", "scene5_gravel")
-BACKENDS = ("rca", "semantic", "geometric")
 AXES = ("z", "roll", "pitch", "yaw")
-COLOURS = {"rca": (0, 0, 255), "semantic": (255, 160, 0), "geometric": (0, 200, 255)}  # BGR
 STEP = 0.04          # m: a ground step the chair cannot climb (the sim's MAX_STEP)
 
 
@@ -137,38 +134,30 @@ def result_of(scene, backend: str, seed: int, transport: str, run) -> RunResult:
         trajectory=[(round(x, 3), round(y, 3)) for x, y in run.trajectory])
 
 
-def run_lockstep(scene, backend: str, seed: int, models: dict[str, str], limit_s: float,
+def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
                  record: Path | None = None) -> RunResult:
+    """One run in lock-step with every core built from ``cfg``; ``record``: an MCAP file of
+    every message, as the recorder would write it."""
     from services.planner.closed_loop import drive
 
-    writer = None
-    on_message = None
+    writer = sink = None
     if record is not None:
         from services.recorder.mcapio import SessionWriter
-        from services.sim.node import OUTPUTS as SIM_KEYS
-        from services.estimator.node import OUTPUTS as EST_KEYS
-        from services.terrain.node import OUTPUTS as TERRAIN_KEYS
-        from services.planner.node import OUTPUTS as PLANNER_KEYS
-        from shared import messages as m
         from shared.codec import encode
 
-        keys = {**SIM_KEYS, **EST_KEYS, **TERRAIN_KEYS, **PLANNER_KEYS, m.Goal: "goal"}
-        writer = SessionWriter(record, "wheelchair")
+        writer = SessionWriter(record, cfg.vehicle_id)
 
-        def on_message(msg):
-            name = keys.get(type(msg))
-            if name:
-                writer.add(writer.keys[name], encode(msg), msg.header.stamp)
+        def sink(key, msg):
+            writer.add(writer.keys[key], encode(msg), msg.header.stamp)
     try:
-        run = drive(scene, backend, seed=seed, limit_s=limit_s,
-                    model_path=models.get(backend), on_message=on_message)
+        run = drive(scene, backend, seed=seed, limit_s=limit_s, cfg=cfg, sink=sink)
     finally:
         if writer is not None:
             writer.close()
     return result_of(scene, backend, seed, "lockstep", run)
 
 
-def run_zenoh(scene, backend: str, seed: int, models: dict[str, str], limit_s: float,
+def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
               scenario: str | None = None, speed: float = 1.0) -> RunResult:
     """The same run through the real processes: ``rca up`` on a router of its own, watched
     from here on the bus."""
@@ -177,7 +166,6 @@ def run_zenoh(scene, backend: str, seed: int, models: dict[str, str], limit_s: f
     import sys
     import tempfile
     import threading
-    import time
     from types import SimpleNamespace
 
     from services.sim.world import World
@@ -211,27 +199,31 @@ def run_zenoh(scene, backend: str, seed: int, models: dict[str, str], limit_s: f
     def on_status(st):
         run.status = f"{st.state}: {st.reason}"
 
+    from services.terrain.config import TerrainSettings
+
+    model = cfg.section("terrain", TerrainSettings).models.get(backend)
     with tempfile.TemporaryDirectory() as tmp:
-        config = Path(tmp) / "eval.toml"
-        config.write_text("[terrain.models]\n" + "".join(
-            f'{k} = "{Path(v).resolve()}"\n' for k, v in models.items()))
+        summary_path = Path(tmp) / "summary.json"
+        command = [sys.executable, "-m", "services.cli", "up", "--scenario",
+                   scenario or scene.name, "--backend", backend, "--seed", str(seed),
+                   "--router", endpoint, "--speed", str(speed), "--timeout",
+                   str(limit_s / speed + 30), "--summary", str(summary_path)]
+        if cfg.source != "defaults":
+            command += ["--config", cfg.source]
+        if model:
+            command += ["--model", str(Path(model).resolve())]
         log = open(Path(tmp) / "up.log", "w+")
-        up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--scenario",
-                               scenario or scene.name, "--backend", backend, "--seed", str(seed),
-                               "--router", endpoint, "--speed", str(speed), "--timeout",
-                               str(limit_s / speed + 30), "--config", str(config)],
-                              stdout=log, stderr=subprocess.STDOUT)
-        cfg = load_config(env={})
-        cfg.zenoh.mode, cfg.zenoh.connect = "client", [endpoint]
+        up = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+        watch = load_config(env={})
+        watch.zenoh.mode, watch.zenoh.connect = "client", [endpoint]
         try:
-            with Bus(cfg, "eval", stats=False, wait_s=30) as bus:
+            with Bus(watch, "eval", stats=False, wait_s=30) as bus:
                 bus.subscribe("state", on_state)
                 bus.subscribe("sim/ground_truth", on_truth)
                 bus.subscribe("planner/status", on_status, keep=1)
                 bus.subscribe("cmd_vel", lambda c: run.commands.append(
                     (c.header.stamp, c.twist.linear.x, c.twist.angular.z)))
                 code = up.wait(timeout=limit_s / speed + 120)
-                time.sleep(0.2)
         finally:
             if up.poll() is None:
                 up.kill()
@@ -239,12 +231,12 @@ def run_zenoh(scene, backend: str, seed: int, models: dict[str, str], limit_s: f
             log.seek(0)
             text = log.read()
             log.close()
-    got = re.search(r"goal reached after ([0-9.]+) s", text)
-    run.reached = got is not None
-    if got:
-        run.seconds = float(got.group(1))
-    elif code not in (0, 1):
-        raise RuntimeError(f"rca up exited {code}: {text[-2000:]}")
+        if not summary_path.is_file():
+            raise RuntimeError(f"rca up exited {code} without a summary: {text[-2000:]}")
+        summary = json.loads(summary_path.read_text())
+    run.reached = bool(summary["reached"])
+    if run.reached:
+        run.seconds = float(summary["goal_time_s"])
     return result_of(scene, backend, seed, "zenoh", run)
 
 
@@ -303,21 +295,17 @@ def _pm(v, digits=3) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def write_report(results: list[RunResult], out: Path, scenes: dict, settings: dict
-                 ) -> tuple[Path, dict]:
-    """The report, and the targets as checked in it."""
-    import cv2
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def colour(backend: str) -> tuple[int, int, int]:
+    """The backend's colour (BGR) from the registry: the paper's RCA blue, semantic red, 3-D
+    green."""
+    from services.terrain.backends import registry
 
-    from services.sim.core import SimCore
-    from services.sim.snapshot import top_down
-    from shared.config import load_config
+    reg = registry().get(backend)
+    return reg.colour if reg else (255, 0, 255)
 
-    out.mkdir(parents=True, exist_ok=True)
-    table = summarise(results)
-    check = targets(table)
+
+def _write_tables(results: list[RunResult], out: Path, settings: dict, table: dict,
+                  check: dict) -> None:
     rows = [r.row() for r in results]
     columns = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("share_"), k))
     with open(out / "runs.csv", "w", newline="") as f:
@@ -328,22 +316,34 @@ def write_report(results: list[RunResult], out: Path, scenes: dict, settings: di
         {"settings": settings, "targets": check, "summary": table,
          "runs": [asdict(r) for r in results]}, indent=1, default=float))
 
-    # top-down trajectories per scene, run 0 of each backend
+
+def _draw_trajectories(results: list[RunResult], out: Path, scenes: dict) -> None:
+    """Top-down trajectories per scene, the first seed of each backend."""
+    import cv2
+
+    from services.sim.core import SimCore
+    from services.sim.snapshot import top_down
+    from shared.config import load_config
+
     for name, scene in scenes.items():
         core = SimCore(scene, load_config(env={}), seed=0, render=False)
-        paths = {r.backend: r.trajectory for r in results if r.scene == name
-                 and r.seed == min(x.seed for x in results if x.scene == name)}
-        img = top_down(core, paths, [COLOURS.get(b, (255, 0, 255)) for b in paths])
+        first = min(x.seed for x in results if x.scene == name)
+        paths = {r.backend: r.trajectory for r in results if r.scene == name and r.seed == first}
+        img = top_down(core, paths, [colour(b) for b in paths])
         y = 20
         for b in paths:
-            cv2.putText(img, b, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                        COLOURS.get(b, (255, 255, 255)), 2, cv2.LINE_AA)
+            cv2.putText(img, b, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour(b), 2, cv2.LINE_AA)
             y += 22
         cv2.imwrite(str(out / f"{name}.png"), img)
 
-    # PMI per axis, normalised per scene across backends (the paper's PMI figure)
+
+def _draw_pmi(table: dict, backends: list[str], out: Path) -> None:
+    """PMI per axis, normalised per scene across backends (the paper's PMI figure)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     names = list(table)
-    backends = [b for b in BACKENDS if any(b in table[s] for s in names)]
     fig, axes = plt.subplots(1, len(AXES), figsize=(4 * len(AXES), 3.4), sharey=True)
     width = 0.8 / max(1, len(backends))
     for ax, a in zip(axes, AXES):
@@ -353,7 +353,7 @@ def write_report(results: list[RunResult], out: Path, scenes: dict, settings: di
                 top = max(table[s][x][f"pmi_{a}"][0] for x in table[s])
                 vals.append(table[s][b][f"pmi_{a}"][0] / top if b in table[s] and top else 0)
             ax.bar(np.arange(len(names)) + i * width, vals, width, label=b,
-                   color=np.array(COLOURS.get(b, (128, 128, 128))[::-1]) / 255)
+                   color=np.array(colour(b)[::-1]) / 255)
         ax.set_xticks(np.arange(len(names)) + width * (len(backends) - 1) / 2)
         ax.set_xticklabels([s.split("_")[0] for s in names])
         ax.set_title(f"PMI {a} (normalised)")
@@ -362,10 +362,14 @@ def write_report(results: list[RunResult], out: Path, scenes: dict, settings: di
     fig.savefig(out / "pmi.png", dpi=90)
     plt.close(fig)
 
+
+def _report_text(table: dict, backends: list[str], settings: dict, check: dict,
+                 n_runs: int) -> str:
+    names = list(table)
     lines = ["# Closed-loop evaluation", "",
-             f"{len(results)} runs: {len(names)} scene(s) x {len(backends)} backend(s) x "
-             f"{settings['runs']} run(s), transport {settings['transport']}.  Models: "
-             f"{settings['models']}.", "",
+             f"{n_runs} runs: {len(names)} scene(s) x {len(backends)} backend(s) x "
+             f"{settings['runs']} run(s), transport {settings['transport']}.  Config: "
+             f"{settings.get('config', 'defaults')}.  Models: {settings['models']}.", "",
              "## Targets", "",
              f"- every run succeeds (goal, no curb contact): **{check['all_succeed']}**",
              f"- RCA lowest mean PMI on Z, roll and pitch: **{check['rca_lowest_pmi_scenes']} of "
@@ -389,8 +393,24 @@ def write_report(results: list[RunResult], out: Path, scenes: dict, settings: di
     lines += ["", "## Trajectories", ""]
     lines += [f"![{s}]({s}.png)" for s in names]
     lines += ["", "Raw numbers: `runs.csv` (one row per run) and `results.json`.", ""]
+    return "\n".join(lines)
+
+
+def write_report(results: list[RunResult], out: Path, scenes: dict, settings: dict
+                 ) -> tuple[Path, dict]:
+    """The report, and the targets as checked in it."""
+    from services.terrain.backends import backend_names
+
+    out.mkdir(parents=True, exist_ok=True)
+    table = summarise(results)
+    check = targets(table)
+    present = {b for rows in table.values() for b in rows}
+    backends = [b for b in backend_names() if b in present] + sorted(present - set(backend_names()))
+    _write_tables(results, out, settings, table, check)
+    _draw_trajectories(results, out, scenes)
+    _draw_pmi(table, backends, out)
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    path.write_text(_report_text(table, backends, settings, check, len(results)))
     return path, check
 
 

@@ -151,15 +151,16 @@ def _one_camera(path: Path, infos: list[m.CameraInfo]) -> PinholeCamera:
 
 
 def _estimate(imus: list[m.Imu], odoms: list[m.Odometry]) -> list[m.VehicleState]:
+    """The states the estimator core makes of the recorded IMU and odometry, fed in stamp order
+    (odometry first at equal stamps) through the lock-step loop."""
     from services.estimator.core import EstimatorCore
+    from shared.wiring import LockStep
 
-    est = EstimatorCore()
-    events = sorted([(i.header.stamp, 1, i) for i in imus] + [(o.header.stamp, 0, o)
-                                                                for o in odoms],
-                    key=lambda e: (e[0], e[1]))
-    out = []
-    for _, kind, msg in events:
-        for o in (est.on_imu(msg) if kind else est.on_odom(msg)):
-            if isinstance(o, m.VehicleState):
-                out.append(o)
+    loop = LockStep([EstimatorCore()])
+    out: list[m.VehicleState] = []
+    loop.tap("state", out.append)
+    events = sorted([(i.header.stamp, 1, "sensors/imu", i) for i in imus]
+                    + [(o.header.stamp, 0, "odom", o) for o in odoms], key=lambda e: e[:2])
+    for _, _, key, msg in events:
+        loop.publish(msg, key)
     return out

@@ -13,8 +13,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.estimator.node import EstimatorNode
-    return run_service("estimator", EstimatorNode, args)
+    from services.estimator.core import EstimatorCore
+    from shared.wiring import CoreNode
+    return run_service("estimator", lambda bus, cfg: CoreNode(bus, EstimatorCore.from_config(cfg)), args)
 
 
 if __name__ == "__main__":

@@ -37,8 +37,10 @@ from services.estimator.config import EstimatorSettings
 from shared import geometry
 from shared import messages as m
 from shared.comfort import ComfortMeter
+from shared.config import VehicleConfig
 from shared.spectra import AXES as SPECTRUM_AXES
 from shared.spectra import SpectrumWindower
+from shared.wiring import Input
 
 STILL_SAMPLES = 100       # 0.5 s at 200 Hz: the stationarity test's window
 STILL_EVERY = 50          # how often it runs, samples
@@ -58,6 +60,13 @@ def _rotation(rotvec) -> np.ndarray:
 
 
 class EstimatorCore:
+    INPUTS = {"sensors/imu": Input("on_imu"), "odom": Input("on_odom")}
+    OUTPUTS = ("state", "state/spectrum", "comfort")
+
+    @classmethod
+    def from_config(cls, cfg: VehicleConfig) -> EstimatorCore:
+        return cls(cfg.section("estimator", EstimatorSettings), cfg.rates.imu_hz)
+
     def __init__(self, settings: EstimatorSettings | None = None, imu_rate_hz: float = 200.0):
         self.s = settings or EstimatorSettings()
         self.rate_hz = imu_rate_hz

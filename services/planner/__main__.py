@@ -13,8 +13,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.planner.node import PlannerNode
-    return run_service("planner", PlannerNode, args)
+    from services.planner.core import PlannerCore
+    from shared.wiring import CoreNode
+    return run_service("planner", lambda bus, cfg: CoreNode(bus, PlannerCore.from_config(cfg)), args)
 
 
 if __name__ == "__main__":

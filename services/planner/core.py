@@ -33,6 +33,8 @@ import numpy as np
 from services.planner.config import PlannerSettings
 from shared import geometry
 from shared import messages as m
+from shared.config import VehicleConfig
+from shared.wiring import Input
 
 SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
 
@@ -145,6 +147,15 @@ class Smoother:
 
 
 class PlannerCore:
+    INPUTS = {"goal": Input("on_goal"), "estop": Input("on_estop"),
+              "sensors/points": Input("on_points", keep=1),
+              "terrain/costmap": Input("on_costmap", keep=2), "state": Input("on_state")}
+    OUTPUTS = ("cmd_vel", "planner/path", "planner/status")
+
+    @classmethod
+    def from_config(cls, cfg: VehicleConfig) -> PlannerCore:
+        return cls(cfg.section("planner", PlannerSettings))
+
     def __init__(self, settings: PlannerSettings | None = None):
         self.s = s = settings or PlannerSettings()
         self.cost = RollingGrid(s.memory_size, s.resolution)

@@ -4,6 +4,10 @@ The dispatcher thread only filters and queues (constant time); a writer thread
 owns the file.  When the disk cannot keep up the queue fills, and new messages
 are dropped and counted per key: in the stats, in status replies and in the
 file's metadata at close.
+
+A stop stops taking samples, then waits until the writer has written every
+queued and in-flight one (the writer signals the condition after each batch),
+then closes the file: nothing accepted is lost.
 """
 
 from __future__ import annotations
@@ -22,6 +26,10 @@ from shared.config import VehicleConfig
 log = logging.getLogger("rca.recorder")
 
 
+class RecorderError(ValueError):
+    """The recorder cannot record (no room, a folder it cannot write): a clear message."""
+
+
 class RecorderNode:
     def __init__(self, bus: Bus, cfg: VehicleConfig, out_dir: str | None = None):
         self.bus, self.cfg = bus, cfg
@@ -31,6 +39,8 @@ class RecorderNode:
         self._cond = threading.Condition()
         self._queue: deque[tuple[str, bytes, int]] = deque()
         self._queued_bytes = 0
+        self._in_flight = 0                      # samples the writer took and has not written
+        self._accepting = False
         self._max_bytes = int(self.settings.queue_mb * 1e6)
         self.drops: dict[str, int] = {}
         self._stop = False
@@ -47,16 +57,18 @@ class RecorderNode:
     # --- dispatcher thread ------------------------------------------------------------------
 
     def _on_sample(self, key: str, payload: bytes) -> None:
-        if not self.core.recording or not self.core.wanted(key):
+        if not self._accepting or not self.core.wanted(key):
             return
         with self._cond:
+            if not self._accepting:
+                return
             if self._queued_bytes + len(payload) > self._max_bytes:
                 name = key[len(self.core.prefix):]
                 self.drops[name] = self.drops.get(name, 0) + 1
                 return
             self._queue.append((key, payload, time.time_ns()))   # log_time: receive time
             self._queued_bytes += len(payload)
-            self._cond.notify()
+            self._cond.notify_all()
 
     def _control(self, req: m.RecorderRequest) -> m.RecorderReply:
         if req.op == "start":
@@ -82,11 +94,14 @@ class RecorderNode:
             path = self.core.start(meta)
             self.drops = {}
         if path is None:
-            log.error("recorder: %s", self.core.error)
-            raise RuntimeError(self.core.error)
+            raise RecorderError(f"cannot record: {self.core.error}")
+        with self._cond:
+            self._accepting = True
         log.info("recording to %s", path)
 
     def _stop_session(self) -> None:
+        with self._cond:
+            self._accepting = False
         self._drain()
         with self._lock:
             files = self.core.stop(dict(self.drops))
@@ -102,7 +117,7 @@ class RecorderNode:
                                     messages=core.messages, bytes=core.current_bytes,
                                     drops=dict(self.drops))
         if core.error and not core.recording:
-            raise RuntimeError(f"not recording: {core.error}")
+            raise RecorderError(f"not recording: {core.error}")
         return reply
 
     def _counters(self) -> dict[str, int]:
@@ -123,21 +138,27 @@ class RecorderNode:
                 batch = list(self._queue)
                 self._queue.clear()
                 self._queued_bytes = 0
+                self._in_flight = len(batch)
             with self._lock:
                 for key, payload, log_time in batch:
                     self.core.record(key, payload, log_time)
                 self.core.tick(time.time_ns())
                 if self.core.error:
                     self._errors.warning("disk", f"recorder: {self.core.error}")
+            with self._cond:
+                self._in_flight = 0
+                self._cond.notify_all()
 
-    def _drain(self, timeout: float = 5.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self._queue and time.monotonic() < deadline:
-            time.sleep(0.01)
+    def _drain(self, timeout: float = 5.0) -> bool:
+        """Wait until every accepted sample is written; False if ``timeout`` passed first."""
+        with self._cond:
+            self._cond.notify_all()
+            return self._cond.wait_for(lambda: not self._queue and not self._in_flight,
+                                       timeout)
 
     def close(self) -> None:
         self._stop_session()
         with self._cond:
             self._stop = True
-            self._cond.notify()
+            self._cond.notify_all()
         self._thread.join(timeout=5.0)

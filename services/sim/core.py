@@ -37,6 +37,7 @@ from shared import geometry
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import VehicleConfig
+from shared.wiring import Input
 
 G = 9.80665
 MAX_STEP = 0.04          # m: the highest ground step the chair can roll over
@@ -67,6 +68,10 @@ class Chassis:
 
 
 class SimCore:
+    INPUTS = {"cmd_vel": Input("command")}
+    OUTPUTS = ("sensors/imu", "sensors/camera/image", "sensors/camera/info", "sensors/points",
+               "odom", "clock", "sim/ground_truth")
+
     def __init__(self, scenario: Scenario, cfg: VehicleConfig, seed: int = 0,
                  jpeg_quality: int | None = None, render: bool = True,
                  chassis: Chassis = Chassis()):
@@ -113,17 +118,16 @@ class SimCore:
 
     # --- commands -------------------------------------------------------------------------
 
-    def command(self, msg: m.TwistStamped) -> bool:
+    def command(self, msg: m.TwistStamped) -> None:
         """Take a velocity command; refuse (and count) a non-finite or out-of-range one."""
         v, w = msg.twist.linear.x, msg.twist.angular.z
         if not (math.isfinite(v) and math.isfinite(w)) or abs(v) > MAX_LINEAR \
                 or abs(w) > MAX_ANGULAR:
             self.counters["cmd_refused"] += 1
             self._cmd = (0.0, 0.0)
-            return False
+            return
         self._cmd = (v, w)
         self._cmd_time = self.t_ns
-        return True
 
     def _autopilot(self) -> tuple[float, float] | None:
         """The scenario's scripted route: pure pursuit at ``route_speed``."""

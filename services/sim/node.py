@@ -1,5 +1,6 @@
-"""The sim node: steps the core in sim time, paced to ``--speed`` x real time, and
-publishes every sensor key; ``cmd_vel`` drives it."""
+"""The sim node: steps the core in sim time on a thread of its own, paced to ``--speed`` x
+real time; the core's declared outputs are published, its inputs (``cmd_vel``) queued for
+that thread, so the core is only ever touched by it."""
 
 from __future__ import annotations
 
@@ -11,22 +12,19 @@ from collections import deque
 from services.sim.core import SimCore
 from shared import messages as m
 from shared.bus import Bus
+from shared.wiring import CoreNode
 
 log = logging.getLogger("rca.sim")
 
-OUTPUTS = {m.Imu: "sensors/imu", m.Image: "sensors/camera/image",
-           m.CameraInfo: "sensors/camera/info", m.PointCloud: "sensors/points",
-           m.Odometry: "odom", m.Clock: "clock", m.GroundTruth: "sim/ground_truth"}
 BATCH = 10   # steps per pacing check (50 ms of sim time at 200 Hz)
 
 
 class SimNode:
     def __init__(self, bus: Bus, core: SimCore, speed: float = 1.0, duration_s: float = 0.0):
         self.core, self.speed, self.duration_s = core, speed, duration_s
-        self._pubs = {model: bus.publisher(name) for model, name in OUTPUTS.items()}
-        self._commands: deque[m.TwistStamped] = deque(maxlen=64)
-        bus.subscribe("cmd_vel", self._commands.append)
-        bus.add_counters(lambda: dict(core.counters))
+        self._inputs: deque = deque(maxlen=64)
+        self.node = CoreNode(bus, core, deliver=lambda key, fn, msg:
+                             self._inputs.append((key, fn, msg)))
         self._stop = threading.Event()
         self.done = False
         self._thread = threading.Thread(target=self._run, name="rca-sim-loop", daemon=True)
@@ -37,12 +35,13 @@ class SimNode:
         rtf = 0.0
         while not self._stop.is_set():
             for _ in range(BATCH):
-                while self._commands:
-                    self.core.command(self._commands.popleft())
-                for msg in self.core.step():
+                while self._inputs:
+                    self.node.call(*self._inputs.popleft())
+                out = self.core.step()
+                for msg in out:
                     if isinstance(msg, m.Clock):
                         msg.real_time_factor = rtf
-                    self._pubs[type(msg)].put(msg)
+                self.node.publish(out)
             sim_s = (self.core.t_ns - sim0) * 1e-9
             if self.duration_s and sim_s >= self.duration_s:
                 log.info("sim: %.1f s of sim time done", sim_s)

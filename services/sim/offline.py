@@ -1,10 +1,11 @@
 """``rca sim --record FILE``: a scripted drive recorded straight to an MCAP session, no bus.
 
-The simulator and the estimator cores run in lock-step as fast as the CPU
-allows and every message goes to a :class:`SessionWriter`, so the file is the
-same as what ``rca recorder`` writes from the live keys (log time = sim time
-here, since there is no receive time).  This is how the training sessions of
-the ``collect`` scenario are made in minutes instead of in real time.
+The simulator and the estimator cores run in lock-step (``shared.wiring.LockStep``)
+as fast as the CPU allows and every message goes to a :class:`SessionWriter`, so
+the file is the same as what ``rca recorder`` writes from the live keys (log
+time = sim time here, since there is no receive time).  This is how the
+training sessions of the ``collect`` scenario are made in minutes instead of in
+real time.
 """
 
 from __future__ import annotations
@@ -15,39 +16,30 @@ from services.estimator.core import EstimatorCore
 from services.recorder.core import session_metadata
 from services.recorder.mcapio import SessionWriter
 from services.sim.core import SimCore
-from services.sim.node import OUTPUTS as SIM_OUTPUTS
-from services.estimator.node import OUTPUTS as ESTIMATOR_OUTPUTS
-from shared import messages as m
 from shared.codec import encode
-
-KEYS = {**SIM_OUTPUTS, **ESTIMATOR_OUTPUTS}
+from shared.wiring import LockStep
 
 
 def record(core: SimCore, path: str | Path, duration_s: float = 0.0, progress=None) -> int:
     """Drive ``core`` (its scenario's route) until the route ends or ``duration_s`` of sim time;
-    returns the number of messages written.  ``progress(sim_s)`` is called once per sim second."""
+    returns the number of messages written.  The estimator is built from the sim's config.
+    ``progress(sim_s)`` is called once per sim second."""
     if not core.scenario.route and not duration_s:
         raise ValueError(f"scenario {core.scenario.name!r} has no route: give --duration "
                          f"(goals need a planner; record those with rca up --record)")
     cfg = core.cfg
-    est = EstimatorCore(imu_rate_hz=cfg.rates.imu_hz)
     writer = SessionWriter(Path(path), cfg.vehicle_id)
-    keys = writer.keys
     writer.metadata("rca.session", {**session_metadata(cfg.vehicle_id, cfg.model_dump(mode="json"),
                                                        {}),
                                     "scenario": core.scenario.name, "seed": str(core.seed),
                                     "source": "rca sim --record"})
+    loop = LockStep([core, EstimatorCore.from_config(cfg)],
+                    sink=lambda key, msg: writer.add(writer.keys[key], encode(msg),
+                                                     msg.header.stamp))
     next_tick = 1e9
     try:
         while not core.route_done and not (duration_s and core.t_ns >= duration_s * 1e9):
-            for msg in core.step():
-                out = [msg]
-                if isinstance(msg, m.Imu):
-                    out += est.on_imu(msg)
-                elif isinstance(msg, m.Odometry):
-                    out += est.on_odom(msg)
-                for o in out:
-                    writer.add(keys[KEYS[type(o)]], encode(o), o.header.stamp)
+            loop.step(core)
             if progress and core.t_ns >= next_tick:
                 progress(core.t_ns * 1e-9)
                 next_tick += 1e9

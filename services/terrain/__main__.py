@@ -9,7 +9,9 @@ from shared.service import add_bus_arguments, run_service
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backend", choices=["rca", "semantic", "geometric"],
+    from services.terrain.backends import backend_names
+
+    parser.add_argument("--backend", choices=backend_names(),
                         help="the backend to start with (default: [terrain] backend)")
     parser.add_argument("--model", help="model file for the starting backend")
     add_bus_arguments(parser)
@@ -18,14 +20,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from services.terrain.node import TerrainNode
 
-    def make(bus, cfg):
-        if args.model:
-            section = cfg.sections.setdefault("terrain", {})
-            section.setdefault("models", {})[args.backend or section.get("backend", "rca")] = \
-                args.model
-        return TerrainNode(bus, cfg, args.backend)
-
-    return run_service("terrain", make, args)
+    return run_service("terrain", lambda bus, cfg: TerrainNode(bus, cfg, args.backend, args.model),
+                       args)
 
 
 if __name__ == "__main__":

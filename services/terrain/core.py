@@ -19,14 +19,14 @@ costmap, from the old backend or the new one.
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-
-import cv2
 import numpy as np
 
+from services.terrain.backends import Backend, make_backend
 from services.terrain.config import TerrainSettings
 from shared import messages as m
 from shared.camera import PinholeCamera
+from shared.config import VehicleConfig
+from shared.wiring import Input
 
 
 class PatchGrid:
@@ -80,101 +80,20 @@ class GroundProjection:
             return (sums / counts).astype(np.float32)
 
 
-class Backend(ABC):
-    name: str = ""
-    model_id: str = ""
-
-    @abstractmethod
-    def patch_costs(self, image: np.ndarray, grid: PatchGrid) -> np.ndarray | None:
-        """Costs of the patches of an undistorted RGB frame (None: see ``grid_costs``)."""
-
-    def grid_costs(self, projection: GroundProjection) -> np.ndarray | None:
-        """A costmap made without the image (geometry); None for image backends."""
-        return None
-
-    def on_points(self, msg: m.PointCloud) -> None:
-        pass
-
-
-class ModelBackend(Backend):
-    """An ONNX model under the contract: ``rca`` (cost head) or ``semantic`` (classes)."""
-
-    def __init__(self, name: str, model):
-        self.name, self.model, self.model_id = name, model, model.model_id
-
-    def patches(self, image: np.ndarray, grid: PatchGrid) -> np.ndarray:
-        s = self.model.input_size
-        out = np.empty((len(grid.boxes), s, s, 3), np.float32)
-        for i, (x0, y0, x1, y1) in enumerate(grid.boxes):
-            out[i] = cv2.resize(image[y0:y1, x0:x1], (s, s), interpolation=cv2.INTER_AREA)
-        out = (out * (1.0 / 255.0) - self.model.mean) / self.model.std
-        return np.ascontiguousarray(out.transpose(0, 3, 1, 2))
-
-    def patch_costs(self, image, grid):
-        return self.model.run(self.patches(image, grid))
-
-
-STEP_RADIUS = 0.2   # m: how far around a cell the geometric backend looks for a step
-
-
-class GeometricBackend(Backend):
-    """The paper's 3-D baseline: cost from height steps and roughness of ``sensors/points``,
-    in the spirit of CMU's terrainAnalysis (obstacle 0.15 m, ground 0.10 m)."""
-
-    name = "geometric"
-    model_id = "geometric"
-
-    def __init__(self, s: TerrainSettings):
-        self.s = s
-        self.points: np.ndarray | None = None
-
-    def on_points(self, msg: m.PointCloud) -> None:
-        self.points = np.asarray(msg.points, np.float64)
-
-    def patch_costs(self, image, grid):
-        return None
-
-    def grid_costs(self, projection: GroundProjection) -> np.ndarray:
-        rows, cols = projection.index.shape
-        cost = np.full((rows, cols), np.nan, np.float32)
-        if self.points is None or not len(self.points):
-            return cost
-        p = self.points
-        res = projection.resolution
-        c = np.floor((p[:, 0] - projection.origin_x) / res).astype(np.int64)
-        r = np.floor((p[:, 1] - projection.origin_y) / res).astype(np.int64)
-        ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
-        cell, z = r[ok] * cols + c[ok], p[ok, 2]
-        if not cell.size:
-            return cost
-        n = np.bincount(cell, minlength=rows * cols)
-        mean = np.bincount(cell, z, minlength=rows * cols) / np.maximum(n, 1)
-        var = np.bincount(cell, z * z, minlength=rows * cols) / np.maximum(n, 1) - mean ** 2
-        top = np.full(rows * cols, -np.inf)
-        low = np.full(rows * cols, np.inf)
-        np.maximum.at(top, cell, z)
-        np.minimum.at(low, cell, z)
-        # a step: the highest point within STEP_RADIUS of the cell over the lowest, so a
-        # curb's edge is an obstacle and the top of the curb, flat, is ground again
-        top2, low2 = top.reshape(rows, cols), low.reshape(rows, cols)
-        k = max(1, int(round(STEP_RADIUS / res)))
-        pad_top = np.pad(top2, k, constant_values=-np.inf)
-        pad_low = np.pad(low2, k, constant_values=np.inf)
-        span = range(2 * k + 1)
-        near_top = np.max([pad_top[i:i + rows, j:j + cols] for i in span for j in span], axis=0)
-        near_low = np.min([pad_low[i:i + rows, j:j + cols] for i in span for j in span], axis=0)
-        step = near_top - near_low
-        rough = np.sqrt(np.maximum(var, 0)).reshape(rows, cols)
-        s = self.s
-        value = np.clip(np.maximum((step - 0.02) / (s.ground_height - 0.02),
-                                   rough / s.roughness_scale) * 0.9, 0, 0.9)
-        value[step >= s.obstacle_height] = 1.0
-        known = n.reshape(rows, cols) > 0
-        cost[known] = value[known]
-        return cost
-
-
 class TerrainCore:
+    INPUTS = {"sensors/camera/info": Input("on_camera_info", keep=1),
+              "sensors/points": Input("on_points", keep=1),
+              "sensors/camera/image": Input("on_image", keep=1)}
+    OUTPUTS = ("terrain/image_cost", "terrain/costmap")
+
+    @classmethod
+    def from_config(cls, cfg: VehicleConfig, backend: str | None = None,
+                    model_path: str | None = None) -> TerrainCore:
+        """The core of ``[terrain]``, serving ``backend`` (default: the section's)."""
+        s = cfg.section("terrain", TerrainSettings)
+        return cls(s, PinholeCamera.from_settings(cfg.camera),
+                   make_backend(backend or s.backend, s, model_path))
+
     def __init__(self, settings: TerrainSettings, camera: PinholeCamera, backend: Backend):
         self.s = settings
         self.backend = backend
@@ -209,7 +128,7 @@ class TerrainCore:
         return self._pending or self.backend
 
     def swap(self, backend: Backend) -> None:
-        """Serve ``backend`` from the next frame on (safe to call from another thread)."""
+        """Serve ``backend`` from the next frame on."""
         if self._points is not None:
             backend.on_points(self._points)
         self._pending = backend
@@ -243,26 +162,3 @@ class TerrainCore:
             origin_x=self.projection.origin_x, origin_y=self.projection.origin_y,
             cost=grid.astype(np.float32), backend=backend.name, model_id=backend.model_id)
         return image_cost, costmap
-
-
-def make_backend(name: str, settings: TerrainSettings, model_path: str | None = None) -> Backend:
-    """The registry of backends: ``rca`` and ``semantic`` load a model under the contract
-    (``ContractError`` if it breaks it); ``geometric`` needs none."""
-    if name == "geometric":
-        return GeometricBackend(settings)
-    if name not in ("rca", "semantic"):
-        raise ValueError(f"unknown backend {name!r}; backends: rca, semantic, geometric")
-    from services.terrain.contract import ContractError, load
-    path = model_path or settings.models.get(name)
-    if not path:
-        raise ContractError(f"no model configured for {name} ([terrain.models] {name} = PATH)")
-    model = load(path, settings.threads, settings.class_costs or None)
-    if model.kind != name:
-        raise ContractError(f"{path}: is a {model.kind} model, not {name}")
-    if model.patch_size != settings.patch_size:
-        raise ContractError(f"{path}: made for {model.patch_size} px patches, the service "
-                            f"cuts {settings.patch_size}")
-    return ModelBackend(name, model)
-
-
-BACKENDS = ("rca", "semantic", "geometric")

@@ -17,6 +17,7 @@ curb (or, without goals, the run ended cleanly); 1 otherwise; 130 on Ctrl-C.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import queue
 import signal
@@ -48,6 +49,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--restarts", type=int, default=3, help="restarts per service")
     parser.add_argument("--snapshot", metavar="DIR", help="write a top-down PNG of the run")
     parser.add_argument("--config", help="vehicle config TOML, passed to every service")
+    parser.add_argument("--model", help="model file for the terrain backend (default: the "
+                        "config's [terrain.models])")
+    parser.add_argument("--summary", metavar="FILE",
+                        help="write the run's summary here as JSON (what rca eval reads)")
     parser.add_argument("--log-level", default="WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
@@ -79,8 +84,10 @@ def specs(args, endpoint: str, own_router: bool):
     if own_router:
         out.append(Spec("router", rca + ["router", "--listen", endpoint, "--log-level",
                                          args.log_level]))
+    terrain = ["terrain", "--backend", args.backend] + (["--model", args.model] if args.model
+                                                        else [])
     out += [Spec("estimator", rca + ["estimator"] + common),
-            Spec("terrain", rca + ["terrain", "--backend", args.backend] + common),
+            Spec("terrain", rca + terrain + common),
             Spec("planner", rca + ["planner"] + common)]
     if args.record:
         out.append(Spec("recorder", rca + ["recorder", "--out", args.record, "--autostart"]
@@ -91,11 +98,160 @@ def specs(args, endpoint: str, own_router: bool):
     return out
 
 
+class StackRun:
+    """One supervised run of the stack: ``start()`` the services, ``watch()`` them while the
+    user's goals go out one after the other, ``stop()`` them in order; ``summary()`` says
+    what happened (also as JSON, for ``rca eval --transport zenoh``)."""
+
+    def __init__(self, args: argparse.Namespace, cfg, scene, say):
+        from services.up.monitor import StackMonitor
+        from services.up.supervisor import Supervisor
+
+        self.args, self.cfg, self.scene, self.say = args, cfg, scene, say
+        self.own_router = not listening(args.router)
+        self.endpoint = args.router
+        cfg.zenoh.mode, cfg.zenoh.connect, cfg.zenoh.listen = "client", [self.endpoint], []
+        self.sup = Supervisor(specs(args, self.endpoint, self.own_router), args.restarts, say,
+                              start_new_session=True)  # Ctrl-C reaches rca up only
+        self.services = [n for n in self.sup.children if n != "router"]
+        self.monitor = StackMonitor(services=tuple(self.services))
+        self.goals = list(scene.goals) if scene else []
+        self.target: tuple[float, float] | None = None
+        self.reached, self.t_goal = False, None
+        self.recording = None
+        self.codes: dict[str, int | None] = {}
+        self.inbox: queue.Queue = queue.Queue()
+
+    def start(self, bus) -> bool:
+        """The router, then every service but the sim; the sim once they are all alive."""
+        for name in WATCH:
+            bus.subscribe(name, lambda msg, name=name: self.inbox.put((name, msg)))
+        first = [n for n in self.services if n != "sim"]
+        self.sup.start(*first)
+        deadline = time.monotonic() + 60
+        while not set(first) <= set(bus.alive(0.5)):
+            self.sup.poll()
+            if time.monotonic() > deadline:
+                self.say(f"services not up after 60 s: {sorted(set(first) - set(bus.alive(0.5)))}")
+                return False
+        if "sim" in self.services:
+            self.sup.start("sim")
+        self.say("the stack is up" + (f"; recording into {self.args.record}"
+                                      if self.args.record else ""))
+        return True
+
+    def _on(self, name: str | None, msg, goal_pub) -> None:
+        """One watched message: the monitor sees it; the next goal goes out when due."""
+        from shared import messages as m
+
+        if name is None:
+            return
+        self.monitor.on(name, msg)
+        if name == "sim/ground_truth" and self.target is None and self.goals:
+            self.target = self.goals.pop(0)
+            goal_pub.put(m.Goal(header=m.Header(stamp=msg.header.stamp, frame_id="odom"),
+                                point=m.Point2D(x=self.target[0], y=self.target[1])))
+        elif name == "planner/status" and self.target and self.monitor.truth \
+                and msg.state == "goal_reached":
+            p = self.monitor.truth.pose.position
+            if math.hypot(p.x - self.target[0], p.y - self.target[1]) < 0.5:
+                self.target = None
+                if not self.goals:
+                    self.reached, self.t_goal = True, msg.header.stamp * 1e-9
+
+    def _done(self, now: float, t_start: float) -> bool:
+        args = self.args
+        if self.reached and not args.duration:
+            return True
+        if args.duration and self.monitor.now * 1e-9 >= args.duration:
+            return True
+        if args.timeout and now - t_start > args.timeout:
+            self.say(f"--timeout {args.timeout:.0f} s passed")
+            return True
+        return False
+
+    def watch(self, bus, tty: bool) -> None:
+        """Until the last goal, ``--duration`` or ``--timeout``: the live line, restarts."""
+        goal_pub = bus.publisher("goal")
+        last_print = last_alive = 0.0
+        t_start = time.monotonic()
+        alive: set[str] = set()
+        while True:
+            try:
+                name, msg = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                name, msg = None, None
+            self._on(name, msg, goal_pub)
+            now = time.monotonic()
+            if self.inbox.empty() or now - last_print > 0.5:
+                self.sup.poll()
+                if now - last_alive > 2.0:
+                    alive, last_alive = set(bus.alive(0.3)), now
+                if now - last_print > (0.5 if tty else 5.0):
+                    last_print = now
+                    line = self.monitor.line(alive, goal=self.target)
+                    print(("\r\033[K" + line) if tty else line, end="" if tty else "\n",
+                          flush=True)
+            if self._done(now, t_start):
+                break
+        if self.args.record:
+            from shared import messages as m
+            try:
+                self.recording = bus.request("recorder/control",
+                                             m.RecorderRequest(header=m.Header(stamp=0)))
+            except Exception:
+                self.recording = None
+
+    def stop(self) -> None:
+        """Every process, in order: the recorder last, so the recording is complete."""
+        order = [n for n in ("sim", "planner", "terrain", "estimator", "recorder", "router")
+                 if n in self.sup.children]
+        self.codes = self.sup.stop(order)
+
+    @property
+    def success(self) -> bool:
+        return self.reached and not self.monitor.curb
+
+    def summary(self) -> dict:
+        mon = self.monitor
+        comfort = mon.comfort.session.model_dump() if mon.comfort else None
+        return {"scenario": self.scene.name if self.scene else None,
+                "backend": mon.backend, "reached": self.reached, "goal_time_s": self.t_goal,
+                "curb_contact": mon.curb, "costmaps": mon.costmaps, "session_pmi": comfort,
+                "recording": self.recording.path if self.recording else None,
+                "restarts": {n: c.restarts for n, c in self.sup.children.items()},
+                "exit_codes": self.codes}
+
+    def print_summary(self, snapshot: str | None) -> None:
+        for line in self.monitor.summary(self.reached, self.t_goal):
+            print(f"  {line}")
+        rec = self.recording
+        if rec is not None and rec.path:
+            print(f"  recorded {rec.messages} messages: {rec.path}")
+            print(f"    replay it:         rca replay {rec.path}")
+            print(f"    open in Foxglove:  rca export foxglove {rec.path} "
+                  f"{Path(rec.path).with_suffix('')}_foxglove.mcap")
+        if snapshot and self.scene is not None:
+            import cv2
+
+            from services.sim.core import SimCore
+            from services.sim.snapshot import top_down
+            out = Path(snapshot)
+            out.mkdir(parents=True, exist_ok=True)
+            picture = out / f"{self.scene.name}_{self.args.backend}.png"
+            cv2.imwrite(str(picture), top_down(SimCore(self.scene, self.cfg, render=False),
+                                               {self.args.backend: self.monitor.trajectory}))
+            print(f"  picture of the run: {picture}")
+        restarts = {n: c.restarts for n, c in self.sup.children.items() if c.restarts}
+        if restarts:
+            print(f"  restarts: {restarts}")
+        unclean = {n: c for n, c in self.codes.items() if c not in (0, -signal.SIGTERM)}
+        if unclean:
+            print(f"  exit codes: {unclean}")
+
+
 def run(args: argparse.Namespace) -> int:
     from services.sim import scenario as scenarios
-    from services.up.monitor import StackMonitor
-    from services.up.supervisor import Supervisor
-    from shared import messages as m
     from shared.bus import Bus
     from shared.config import ConfigError, load_config
 
@@ -107,127 +263,42 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.record:
         Path(args.record).mkdir(parents=True, exist_ok=True)
-    own_router = not listening(args.router)
-    endpoint = args.router
-    cfg.zenoh.mode, cfg.zenoh.connect, cfg.zenoh.listen = "client", [endpoint], []
     tty = sys.stdout.isatty()
 
     def say(text: str) -> None:
         print(("\r\033[K" if tty else "") + f"rca up: {text}", flush=True)
 
-    sup = Supervisor(specs(args, endpoint, own_router), args.restarts, say,
-                     start_new_session=True)      # Ctrl-C reaches rca up only; it stops them
-    services = [n for n in sup.children if n != "router"]
-    monitor = StackMonitor(services=tuple(services))
-    goals = list(scene.goals) if scene else []
-    target, reached, t_goal = None, False, None
+    stack = StackRun(args, cfg, scene, say)
     interrupted = None
-    recording = None
     signal.signal(signal.SIGTERM, _raise_stop)
     signal.signal(signal.SIGINT, _raise_stop)
-    say(f"{'starting a router on' if own_router else 'using the router on'} {endpoint}; "
-        f"{scene.name if scene else 'no sim'}, backend {args.backend}")
-    inbox: queue.Queue = queue.Queue()
-    t_start = time.monotonic()
+    say(f"{'starting a router on' if stack.own_router else 'using the router on'} "
+        f"{stack.endpoint}; {scene.name if scene else 'no sim'}, backend {args.backend}")
+    up = False
     try:
-        if own_router:
-            sup.start("router")
+        if stack.own_router:
+            stack.sup.start("router")
         with Bus(cfg, "up", stats=False, wait_s=15) as bus:
-            for name in WATCH:
-                bus.subscribe(name, lambda msg, name=name: inbox.put((name, msg)))
-            sup.start(*[n for n in services if n != "sim"])
-            waiting = {n for n in services if n != "sim"}
-            deadline = time.monotonic() + 60
-            while not waiting <= set(bus.alive(0.5)):
-                sup.poll()
-                if time.monotonic() > deadline:
-                    say(f"services not up after 60 s: {sorted(waiting - set(bus.alive(0.5)))}")
-                    return 1
-            if "sim" in services:
-                sup.start("sim")
-            say("the stack is up" + (f"; recording into {args.record}" if args.record else ""))
-            goal_pub = bus.publisher("goal")
-            last_print = last_alive = 0.0
-            alive: set[str] = set()
-            while True:
-                try:
-                    name, msg = inbox.get(timeout=0.2)
-                    monitor.on(name, msg)
-                except queue.Empty:
-                    name, msg = None, None
-                if name == "sim/ground_truth" and target is None and goals:
-                    target = goals.pop(0)
-                    goal_pub.put(m.Goal(header=m.Header(stamp=msg.header.stamp,
-                                                        frame_id="odom"),
-                                        point=m.Point2D(x=target[0], y=target[1])))
-                elif name == "planner/status" and target and monitor.truth \
-                        and msg.state == "goal_reached":
-                    p = monitor.truth.pose.position
-                    if math.hypot(p.x - target[0], p.y - target[1]) < 0.5:
-                        target = None
-                        if not goals:
-                            reached, t_goal = True, msg.header.stamp * 1e-9
-                now = time.monotonic()
-                if inbox.empty() or now - last_print > 0.5:
-                    sup.poll()
-                    if now - last_alive > 2.0:
-                        alive, last_alive = set(bus.alive(0.3)), now
-                    if now - last_print > (0.5 if tty else 5.0):
-                        last_print = now
-                        line = monitor.line(alive, goal=target)
-                        print(("\r\033[K" + line) if tty else line, end="" if tty else "\n",
-                              flush=True)
-                if reached and not args.duration:
-                    break
-                if args.duration and monitor.now * 1e-9 >= args.duration:
-                    break
-                if args.timeout and now - t_start > args.timeout:
-                    say(f"--timeout {args.timeout:.0f} s passed")
-                    break
-            if args.record:
-                try:
-                    recording = bus.request("recorder/control",
-                                            m.RecorderRequest(header=m.Header(stamp=0)))
-                except Exception:
-                    recording = None
+            up = stack.start(bus)
+            if up:
+                stack.watch(bus, tty)
     except _Stop as why:
         interrupted = str(why)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)    # a second Ctrl-C must not cut this
-        order = [n for n in ("sim", "planner", "terrain", "estimator", "recorder", "router")
-                 if n in sup.children]
-        codes = sup.stop(order)
+        stack.stop()
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if tty:
         print()
     if interrupted:
         say(f"{interrupted}: every process stopped")
-    for line in monitor.summary(reached, t_goal):
-        print(f"  {line}")
-    if recording is not None and recording.path:
-        print(f"  recorded {recording.messages} messages: {recording.path}")
-        print(f"    replay it:         rca replay {recording.path}")
-        print(f"    open in Foxglove:  rca export foxglove {recording.path} "
-              f"{Path(recording.path).with_suffix('')}_foxglove.mcap")
-    if args.snapshot and scene is not None:
-        import cv2
-
-        from services.sim.core import SimCore
-        from services.sim.snapshot import top_down
-        out = Path(args.snapshot)
-        out.mkdir(parents=True, exist_ok=True)
-        picture = out / f"{scene.name}_{args.backend}.png"
-        cv2.imwrite(str(picture), top_down(SimCore(scene, cfg, render=False),
-                                           {args.backend: monitor.trajectory}))
-        print(f"  picture of the run: {picture}")
-    restarts = {n: c.restarts for n, c in sup.children.items() if c.restarts}
-    if restarts:
-        print(f"  restarts: {restarts}")
-    unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGTERM)}
-    if unclean:
-        print(f"  exit codes: {unclean}")
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(stack.summary(), indent=1))
+    if not up:
+        return 1
+    stack.print_summary(args.snapshot)
     if interrupted:
         return 130
     if scene is not None and scene.goals:
-        return 0 if reached and not monitor.curb else 1
+        return 0 if stack.success else 1
     return 0

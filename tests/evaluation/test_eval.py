@@ -8,6 +8,7 @@ import pytest
 
 from services.cli import main
 from services.planner.closed_loop import drive
+from services.terrain.backends import backend_names
 from services.recorder.mcapio import read
 from services.sim import scenario as scenarios
 from shared import messages as m
@@ -31,7 +32,7 @@ def test_quick_evaluation_writes_every_section(quick):
     for section in ("## Targets", "## PMI per axis", "## Every metric", "## Trajectories",
                     "pmi.png", "scene2_tactile.png"):
         assert section in report
-    for backend in ev.BACKENDS:
+    for backend in backend_names():
         assert f"| {backend} |" in report
     for name in ("pmi.png", "runs.csv", "results.json", "scene2_tactile.png"):
         assert (quick / "report" / name).stat().st_size > 100

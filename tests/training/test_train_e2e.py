@@ -35,7 +35,8 @@ def trained(session, tmp_path_factory) -> Path:
 
 def test_quick_training_makes_models_the_terrain_service_serves(trained, session):
     from services.terrain.config import TerrainSettings
-    from services.terrain.core import TerrainCore, make_backend
+    from services.terrain.backends import make_backend
+    from services.terrain.core import TerrainCore
     from shared.camera import PinholeCamera
     from training.sessions import load_session
 

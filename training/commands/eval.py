@@ -14,6 +14,23 @@ import time
 from pathlib import Path
 
 QUICK_SCENE = "scene2_tactile"
+DEFAULT_CONFIG = "config/wheelchair.toml"
+
+
+def eval_config(path: str | None, models: str | None):
+    """The config the evaluated stack is built from, with ``--models`` over its
+    ``[terrain.models]``."""
+    import os
+
+    from shared.config import load_config
+
+    if path is None and not os.environ.get("RCA_CONFIG") and Path(DEFAULT_CONFIG).is_file():
+        path = DEFAULT_CONFIG
+    cfg = load_config(path)
+    if models:
+        table = cfg.sections.setdefault("terrain", {}).setdefault("models", {})
+        table.update({b: str(Path(models) / f"{b}.onnx") for b in ("rca", "semantic")})
+    return cfg
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,11 +43,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"one scene ({QUICK_SCENE}), one run per backend")
     parser.add_argument("--scenario", nargs="+", metavar="NAME_OR_FILE",
                         help="scenes to run (default: the paper's five)")
-    parser.add_argument("--backends", nargs="+", default=["rca", "semantic", "geometric"])
+    parser.add_argument("--backends", nargs="+", metavar="BACKEND",
+                        help="terrain backends to compare (default: every registered one)")
     parser.add_argument("--runs", type=int, default=3, help="runs per scene and backend")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first run")
-    parser.add_argument("--models", default="models", help="folder of rca.onnx and "
-                        "semantic.onnx")
+    parser.add_argument("--config", default=None,
+                        help=f"vehicle config every core is built from (default: "
+                             f"$RCA_CONFIG, else {DEFAULT_CONFIG} where it exists)")
+    parser.add_argument("--models", help="folder of rca.onnx and semantic.onnx (default: the "
+                        "config's [terrain.models])")
     parser.add_argument("--limit", type=float, default=120.0, help="sim seconds per run")
     parser.add_argument("--transport", choices=["lockstep", "zenoh"], default="lockstep",
                         help="lockstep: the cores in one process; zenoh: the real processes")
@@ -68,13 +89,22 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError, OSError) as exc:
         print(f"rca eval: {exc}", file=sys.stderr)
         return 2
-    unknown = [b for b in args.backends if b not in ev.BACKENDS]
+    from services.terrain.backends import backend_names
+    from services.terrain.config import TerrainSettings
+
+    backends = args.backends or list(backend_names())
+    unknown = [b for b in backends if b not in backend_names()]
     if unknown:
-        print(f"rca eval: unknown backend(s) {unknown}; backends: {list(ev.BACKENDS)}",
+        print(f"rca eval: unknown backend(s) {unknown}; backends: {list(backend_names())}",
               file=sys.stderr)
         return 2
-    models = {b: str(Path(args.models) / f"{b}.onnx") for b in ("rca", "semantic")}
-    missing = [p for b, p in models.items() if b in args.backends and not Path(p).is_file()]
+    try:
+        cfg = eval_config(args.config, args.models)
+        models = cfg.section("terrain", TerrainSettings).models
+    except ConfigError as exc:
+        print(f"rca eval: {exc}", file=sys.stderr)
+        return 2
+    missing = [p for b, p in models.items() if b in backends and not Path(p).is_file()]
     if missing:
         print(f"rca eval: no model {missing}: train one (rca train all) or give --models",
               file=sys.stderr)
@@ -88,14 +118,14 @@ def run(args: argparse.Namespace) -> int:
     for name, scene in scenes.items():
         for i in range(runs):
             seed = args.seed + i
-            for backend in args.backends:
+            for backend in backends:
                 t = time.monotonic()
                 try:
                     if args.transport == "zenoh":
-                        r = ev.run_zenoh(scene, backend, seed, models, args.limit,
+                        r = ev.run_zenoh(scene, backend, seed, cfg, args.limit,
                                          sources[name])
                     else:
-                        r = ev.run_lockstep(scene, backend, seed, models, args.limit,
+                        r = ev.run_lockstep(scene, backend, seed, cfg, args.limit,
                                             record / f"{name}_{backend}_{seed}.mcap"
                                             if record else None)
                 except Exception as exc:      # a model the terrain service refuses
@@ -106,8 +136,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{name:<24} {backend:<9} seed {seed}  "
                       f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
                       f"({time.monotonic() - t:.0f} s)", flush=True)
-    settings = {"scenes": list(scenes), "backends": args.backends, "runs": runs,
-                "seed": args.seed, "transport": args.transport, "models": models,
+    settings = {"scenes": list(scenes), "backends": backends, "runs": runs,
+                "seed": args.seed, "transport": args.transport, "config": cfg.source,
+                "models": {b: p for b, p in models.items() if b in backends},
                 "limit_s": args.limit, "wall_s": round(time.monotonic() - t0, 1)}
     path, check = ev.write_report(results, out, scenes, settings)
     print(f"{path}: every run succeeded: {check['all_succeed']}; RCA lowest PMI in "

@@ -93,7 +93,7 @@ def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
             small = m.Image.from_array(m.Header(stamp=1), np.zeros((48, 64, 3), np.uint8))
             image_pub = bus.publisher("sensors/camera/image")
             assert until(lambda: image_pub.put(small),
-                         lambda: any(s.counters.get("bad_frames", 0) >= 1 for s in stats))
+                         lambda: any(s.counters.get("refused sensors/camera/image", 0) >= 1 for s in stats))
             n2 = len(costmaps)
             assert wait_until(lambda: len(costmaps) > n2 + 2, 5)
 

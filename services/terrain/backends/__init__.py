@@ -1,0 +1,101 @@
+"""The registry of terrain backends: one module per backend in this package.
+
+A backend module defines a :class:`Backend` and registers a factory for it::
+
+    @register_backend("geometric", colour=(60, 170, 40))
+    def make(settings: TerrainSettings, model_path: str | None) -> Backend:
+        return GeometricBackend(settings)
+
+Every module of this package is imported the first time the registry is read
+(LeRobot's lazy factory), so a new backend is one file here plus its test: the
+terrain service, ``rca terrain --backend``, ``rca backend``, ``rca eval
+--backends``, the evaluation's colours and its PMI figure all read this table.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from shared import messages as m
+
+if TYPE_CHECKING:
+    from services.terrain.config import TerrainSettings
+    from services.terrain.core import GroundProjection, PatchGrid
+
+
+class Backend(ABC):
+    """Costs for one camera frame: per patch from the image, or per ground cell from geometry."""
+
+    name: str = ""
+    model_id: str = ""
+
+    @abstractmethod
+    def patch_costs(self, image: np.ndarray, grid: PatchGrid) -> np.ndarray | None:
+        """Costs of the patches of an undistorted RGB frame (None: see ``grid_costs``)."""
+
+    def grid_costs(self, projection: GroundProjection) -> np.ndarray | None:
+        """A costmap made without the image (geometry); None for image backends."""
+        return None
+
+    def on_points(self, msg: m.PointCloud) -> None:
+        """The newest ``sensors/points`` (geometric backends use them)."""
+
+
+Factory = Callable[["TerrainSettings", "str | None"], Backend]
+
+
+@dataclass(frozen=True)
+class Registration:
+    name: str
+    make: Factory
+    colour: tuple[int, int, int]     # BGR, for pictures and figures
+    doc: str
+
+
+_REGISTRY: dict[str, Registration] = {}
+_discovered = False
+
+
+def register_backend(name: str, *, colour: tuple[int, int, int]) -> Callable[[Factory], Factory]:
+    """Register ``make(settings, model_path) -> Backend`` under ``name``."""
+
+    def add(make: Factory) -> Factory:
+        if name in _REGISTRY and _REGISTRY[name].make is not make:
+            raise ValueError(f"terrain backend {name!r} is registered twice")
+        _REGISTRY[name] = Registration(name, make, colour, (make.__doc__ or "").strip())
+        return make
+
+    return add
+
+
+def registry() -> dict[str, Registration]:
+    """Every backend, by name, in the order its module registered it."""
+    global _discovered
+    if not _discovered:
+        for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
+            importlib.import_module(f"{__name__}.{info.name}")
+        _discovered = True
+    return dict(sorted(_REGISTRY.items(), key=lambda kv: ORDER.get(kv[0], len(ORDER))))
+
+
+#: the paper's order in tables and figures; other backends follow by name
+ORDER = {"rca": 0, "semantic": 1, "geometric": 2}
+
+
+def backend_names() -> tuple[str, ...]:
+    return tuple(registry())
+
+
+def make_backend(name: str, settings: TerrainSettings, model_path: str | None = None) -> Backend:
+    """Build the backend ``name`` (a model backend raises ``ContractError`` for a bad model)."""
+    reg = registry().get(name)
+    if reg is None:
+        raise ValueError(f"unknown backend {name!r}; backends: {', '.join(registry())}")
+    return reg.make(settings, model_path)

@@ -1,0 +1,56 @@
+"""``rca`` and ``semantic``: an ONNX model under the model contract (docs/model-contract.md)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.terrain.backends import Backend, register_backend
+from services.terrain.config import TerrainSettings
+
+
+class ModelBackend(Backend):
+    """An ONNX model under the contract: ``rca`` (cost head) or ``semantic`` (classes)."""
+
+    def __init__(self, name: str, model):
+        self.name, self.model, self.model_id = name, model, model.model_id
+
+    def patches(self, image: np.ndarray, grid) -> np.ndarray:
+        s = self.model.input_size
+        out = np.empty((len(grid.boxes), s, s, 3), np.float32)
+        for i, (x0, y0, x1, y1) in enumerate(grid.boxes):
+            out[i] = cv2.resize(image[y0:y1, x0:x1], (s, s), interpolation=cv2.INTER_AREA)
+        out = (out * (1.0 / 255.0) - self.model.mean) / self.model.std
+        return np.ascontiguousarray(out.transpose(0, 3, 1, 2))
+
+    def patch_costs(self, image, grid):
+        return self.model.run(self.patches(image, grid))
+
+
+def load_model_backend(kind: str, settings: TerrainSettings,
+                       model_path: str | None) -> ModelBackend:
+    """The configured (or given) model of ``kind``, checked against the contract."""
+    from services.terrain.contract import ContractError, load
+
+    path = model_path or settings.models.get(kind)
+    if not path:
+        raise ContractError(f"no model configured for {kind} ([terrain.models] {kind} = PATH)")
+    model = load(path, settings.threads, settings.class_costs or None)
+    if model.kind != kind:
+        raise ContractError(f"{path}: is a {model.kind} model, not {kind}")
+    if model.patch_size != settings.patch_size:
+        raise ContractError(f"{path}: made for {model.patch_size} px patches, the service "
+                            f"cuts {settings.patch_size}")
+    return ModelBackend(kind, model)
+
+
+@register_backend("rca", colour=(220, 110, 30))
+def make_rca(settings: TerrainSettings, model_path: str | None) -> Backend:
+    """The learned ride-comfort cost of each patch (the paper's method)."""
+    return load_model_backend("rca", settings, model_path)
+
+
+@register_backend("semantic", colour=(40, 40, 220))
+def make_semantic(settings: TerrainSettings, model_path: str | None) -> Backend:
+    """A supervised patch classifier whose classes map to fixed costs (paper baseline)."""
+    return load_model_backend("semantic", settings, model_path)

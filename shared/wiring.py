@@ -1,0 +1,179 @@
+"""A core's declared inputs and outputs, and the two things built from them.
+
+A core states once, as class attributes, which keys it consumes and produces::
+
+    class EstimatorCore:
+        INPUTS = {"sensors/imu": Input("on_imu"), "odom": Input("on_odom")}
+        OUTPUTS = ("state", "state/spectrum", "comfort")
+
+An input names the core method that takes the key's message; the method returns
+nothing, one message or a sequence of messages, each of an output key's model
+(the key table gives the model of every key).  From that declaration
+
+- :class:`CoreNode` wires the core to the Zenoh bus: one subscription per input
+  (``keep`` sheds load there), one publisher per output;
+- :class:`LockStep` composes cores in one process: every message is delivered,
+  depth-first, to each core that declares its key, in the order the cores were
+  given.  Deterministic, no threads, no bus: the offline evaluation, ``rca sim
+  --record`` and the estimation of recorded sessions run on it.
+
+The topology is data; a node is small (the dora node hub's ``dora-node.yml``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, ClassVar, Protocol
+
+from shared import messages as m
+from shared.keys import topic
+
+log = logging.getLogger("rca.wiring")
+
+
+@dataclass(frozen=True)
+class Input:
+    """One consumed key: the core method that takes it, and how many waiting messages a
+    node keeps (``None``: all; ``N``: the newest N, the rest dropped and counted).  The
+    lock-step loop delivers every message whatever ``keep`` says."""
+
+    handler: str
+    keep: int | None = None
+
+
+class Core(Protocol):
+    INPUTS: ClassVar[Mapping[str, Input]]
+    OUTPUTS: ClassVar[tuple[str, ...]]
+
+
+def messages_of(result: Any) -> Sequence[m.Message]:
+    """A handler's result as a sequence: ``None``, one message, or an iterable of them."""
+    if result is None:
+        return ()
+    if isinstance(result, m.Message):
+        return (result,)
+    return tuple(result)
+
+
+def output_keys(cores: Iterable[Core]) -> dict[type[m.Message], str]:
+    """Message model -> key over the cores' declared outputs (one key per model)."""
+    keys: dict[type[m.Message], str] = {}
+    for core in cores:
+        for key in core.OUTPUTS:
+            model = topic(key).model
+            if model is None:
+                raise ValueError(f"{type(core).__name__}: {key} carries no message")
+            if keys.get(model, key) != key:
+                raise ValueError(f"{model.__name__} is declared on both {keys[model]} and {key}")
+            keys[model] = key
+    return keys
+
+
+def handlers(core: Core) -> dict[str, Callable[[Any], Any]]:
+    """Key -> the bound core method that takes it; a declaration naming no method is refused."""
+    out = {}
+    for key, inp in core.INPUTS.items():
+        topic(key)   # a key outside the table is refused here, not at the first message
+        fn = getattr(core, inp.handler, None)
+        if not callable(fn):
+            raise ValueError(f"{type(core).__name__}.INPUTS[{key!r}] names {inp.handler!r}, "
+                             f"which is not a method")
+        out[key] = fn
+    return out
+
+
+class CoreNode:
+    """A core on the bus: each declared input subscribed, each output published.
+
+    ``deliver(key, handler, msg)`` is how an input reaches the core; the default
+    calls it on the bus's dispatcher thread, so the core needs no locks.  A node
+    whose core runs on a thread of its own (the sim) passes a function that
+    queues the call instead.  A ``ValueError`` from a handler is the core
+    refusing that input (a frame that does not fit the camera): it is counted
+    per key in ``refused`` and logged at a limited rate, and serving goes on.
+    """
+
+    def __init__(self, bus, core: Core,
+                 deliver: Callable[[str, Callable, Any], None] | None = None):
+        from shared.bus import RateLimitedLog
+
+        self.bus, self.core = bus, core
+        self._pubs = {model: bus.publisher(key) for model, key in output_keys([core]).items()}
+        self.refused: dict[str, int] = {}
+        self._errors = RateLimitedLog(log)
+        bus.add_counters(self.counters)
+        deliver = deliver or self.call
+        for key, fn in handlers(core).items():
+            bus.subscribe(key, partial(deliver, key, fn), keep=core.INPUTS[key].keep)
+
+    def call(self, key: str, handler: Callable[[Any], Any], msg: m.Message) -> None:
+        """Hand ``msg`` to the core and publish what it returns."""
+        try:
+            result = handler(msg)
+        except ValueError as exc:
+            self.refused[key] = self.refused.get(key, 0) + 1
+            self._errors.warning(key, f"{self.bus.service}: {key} refused: {exc}")
+            return
+        self.publish(result)
+
+    def publish(self, result: Any) -> None:
+        for msg in messages_of(result):
+            self._pubs[type(msg)].put(msg)
+
+    def counters(self) -> dict[str, int]:
+        own = dict(getattr(self.core, "counters", {}))
+        own.update({f"refused {key}": n for key, n in self.refused.items()})
+        return own
+
+    def close(self) -> None:
+        pass
+
+
+class LockStep:
+    """Cores composed in one process, in lock-step.
+
+    ``publish(msg)`` hands ``msg`` to the sink, to the taps of its key and to
+    every core that declares the key as an input, in the order the cores were
+    given; what a core returns is published the same way before the next core
+    sees ``msg`` (depth-first, as a bus with instant delivery would).  A message
+    of a model no core declares as an output needs its key: ``publish(msg, key)``.
+    """
+
+    def __init__(self, cores: Sequence[Core],
+                 sink: Callable[[str, m.Message], None] | None = None):
+        self.cores = list(cores)
+        self.keys = output_keys(self.cores)
+        self.sink = sink
+        self._routes: dict[str, list[Callable]] = {}
+        self._taps: dict[str, list[Callable[[m.Message], None]]] = {}
+        for core in self.cores:
+            for key, fn in handlers(core).items():
+                self._routes.setdefault(key, []).append(fn)
+
+    def tap(self, key: str, fn: Callable[[m.Message], None]) -> None:
+        """Call ``fn(msg)`` for every message on ``key`` (an observer, like ``rca echo``)."""
+        topic(key)
+        self._taps.setdefault(key, []).append(fn)
+
+    def publish(self, msg: m.Message, key: str | None = None) -> None:
+        if key is None:
+            try:
+                key = self.keys[type(msg)]
+            except KeyError:
+                raise ValueError(f"no core of this loop publishes {type(msg).__name__}; "
+                                 f"give its key") from None
+        if self.sink is not None:
+            self.sink(key, msg)
+        for tap in self._taps.get(key, ()):
+            tap(msg)
+        for handler in self._routes.get(key, ()):
+            for out in messages_of(handler(msg)):
+                self.publish(out)
+
+    def step(self, source) -> None:
+        """One step of a source core (``source.step()`` -> messages), each published."""
+        for msg in source.step():
+            self.publish(msg)
