@@ -190,7 +190,7 @@ def main() -> int:
     results = {}
     ok = True
     with Bus(cfg, "bench-sender", stats=False) as bus:
-        for kind, (topic, burst, paced, rate) in KINDS.items():
+        for kind, (_topic, burst, paced, rate) in KINDS.items():
             if args.quick:
                 burst, paced, rate = QUICK[kind]
             for mode in ("raw", "typed"):

@@ -16,7 +16,6 @@ import time
 import numpy as np
 
 from bench import pin_one_core
-
 from services.estimator.core import EstimatorCore
 from services.estimator.synthetic import Ride
 from shared import messages as m

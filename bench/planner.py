@@ -14,7 +14,6 @@ import time
 import numpy as np
 
 from bench import pin_one_core
-
 from services.planner.core import PlannerCore
 from shared import geometry
 from shared import messages as m

@@ -24,9 +24,9 @@ import numpy as np
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.terrain import onnx_builder
-from services.terrain.config import TerrainSettings
 from services.terrain.backends import make_backend
 from services.terrain.backends.model import ModelBackend
+from services.terrain.config import TerrainSettings
 from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.bus import Bus

@@ -27,9 +27,9 @@ import zenoh
 from shared import messages as m
 from shared.codec import DecodeError, decode, encode
 from shared.config import VehicleConfig
-from shared.keys import Keys, topic
+from shared.keys import Keys, model_of, request_of, topic
 
-M = TypeVar("M", bound=m.Message)
+M = TypeVar("M", bound=m.Stamped)
 log = logging.getLogger("rca.bus")
 
 STATS_PERIOD_S = 1.0
@@ -258,10 +258,10 @@ class Bus:
             raise ValueError(f"{name} is a {t.kind} key, not a published one")
         zpub = self.session.declare_publisher(
             self.keys[name],
-            encoding=zenoh.Encoding("application/msgpack").with_schema(t.model.__name__),
+            encoding=zenoh.Encoding("application/msgpack").with_schema(model_of(name).__name__),
             congestion_control=zenoh.CongestionControl.BLOCK if block else
             zenoh.CongestionControl.DROP)
-        pub = Publisher(self, name, t.model, zpub)
+        pub = Publisher(self, name, model_of(name), zpub)
         self._publishers.append(pub)
         return pub
 
@@ -274,7 +274,7 @@ class Bus:
         ``keep=None`` keeps every message; ``keep=N`` keeps only the newest N
         waiting (a busy consumer then sees the freshest data; drops are counted).
         """
-        model = topic(name).model
+        model = model_of(name)
         key = self.keys[name]
 
         def process(sample) -> None:
@@ -338,19 +338,20 @@ class Bus:
         if t.kind != "query":
             raise ValueError(f"{name} is a {t.kind} key, not a queryable")
         key = self.keys[name]
+        request_model, reply_model = request_of(name), model_of(name)
 
         def process(query) -> None:
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 self._count(name, msgs_in=1, bytes_in=len(payload))
                 try:
-                    request = decode(t.request, payload, key)
+                    request = decode(request_model, payload, key)
                     t0 = time.perf_counter()
                     reply = handler(request)
                     self._record_latency(time.perf_counter() - t0)
-                    if not isinstance(reply, t.model):
+                    if not isinstance(reply, reply_model):
                         raise TypeError(f"handler returned {type(reply).__name__}, "
-                                        f"not {t.model.__name__}")
+                                        f"not {reply_model.__name__}")
                     out = encode(reply)
                     query.reply(key, out)
                 except Exception as exc:  # every failure becomes an error reply
@@ -371,20 +372,22 @@ class Bus:
         self._declared.append(
             self.session.declare_queryable(key, lambda query: put(inbox, query)))
 
-    def request(self, name: str, request: m.Message, timeout: float = 3.0) -> m.Message:
-        """Send a query and return the decoded reply; raises :class:`RequestError`."""
-        t = topic(name)
-        if not isinstance(request, t.request):
-            raise TypeError(f"{name} takes {t.request.__name__}, not {type(request).__name__}")
+    def request(self, name: str, request: m.Message, timeout: float = 3.0) -> Any:
+        """Send a query and return the decoded reply (the key's reply model); raises
+        :class:`RequestError`."""
+        request_model = request_of(name)
+        if not isinstance(request, request_model):
+            raise TypeError(f"{name} takes {request_model.__name__}, not {type(request).__name__}")
         key = self.keys[name]
         for reply in self.session.get(key, payload=encode(request), timeout=timeout):
             if reply.ok is not None:
-                return decode(t.model, reply.ok.payload.to_bytes(), key)
+                return decode(model_of(name), reply.ok.payload.to_bytes(), key)
+            raw = reply.err.payload.to_bytes() if reply.err is not None else b""
             try:
-                err = decode(m.ErrorReply, reply.err.payload.to_bytes(), key)
-                raise RequestError(f"{key}: {err.error}")
+                err = decode(m.ErrorReply, raw, key)
             except DecodeError:
-                raise RequestError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
+                raise RequestError(f"{key}: error reply: {raw!r}") from None
+            raise RequestError(f"{key}: {err.error}")
         raise RequestError(f"{key}: no reply within {timeout:g} s (is the service running?)")
 
     # --- liveliness -----------------------------------------------------------------------

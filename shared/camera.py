@@ -9,6 +9,8 @@ of the top-left pixel.  The ground is the plane z = 0 of ``base_link``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from shared import geometry
@@ -31,7 +33,7 @@ class PinholeCamera:
         self.r_cb = r.T                      # camera from base
         self.t_cb = -r.T @ t
         self.k_inv = np.linalg.inv(self.k)
-        self._undistort_maps = None
+        self._undistort_maps: tuple[Any, Any] | None = None
 
     # --- construction ---------------------------------------------------------------------
 
@@ -161,7 +163,8 @@ class PinholeCamera:
         if self._undistort_maps is None:
             self._undistort_maps = cv2.initUndistortRectifyMap(
                 self.k, self.d, None, self.k, (self.width, self.height), cv2.CV_16SC2)
-        return cv2.remap(image, *self._undistort_maps, interpolation=cv2.INTER_LINEAR)
+        map1, map2 = self._undistort_maps
+        return cv2.remap(image, map1, map2, interpolation=cv2.INTER_LINEAR)
 
 
 def plane_homography(r, t, n, d: float) -> np.ndarray:

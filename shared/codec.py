@@ -33,7 +33,7 @@ def jsonable(value, max_array: int = 0):
     if isinstance(value, np.ndarray):
         if value.size and value.size <= max_array:
             if value.dtype.kind == "f":
-                return np.where(np.isfinite(value), value, None).tolist()
+                return np.where(np.isfinite(value), value, None).tolist()  # type: ignore[call-overload]
             return value.tolist()
         return f"<{value.dtype} array {list(value.shape)}>"
     if isinstance(value, bytes):

@@ -46,17 +46,17 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     tr = np.trace(r)
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)
-        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
+        qs = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
     else:
         i = int(np.argmax(np.diag(r)))
         j, k = (i + 1) % 3, (i + 2) % 3
         s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
-        q = [0.0] * 4
-        q[i] = s / 4
-        q[j] = (r[j, i] + r[i, j]) / s
-        q[k] = (r[k, i] + r[i, k]) / s
-        q[3] = (r[k, j] - r[j, k]) / s
-    q = np.array(q)
+        qs = [0.0] * 4
+        qs[i] = s / 4
+        qs[j] = (r[j, i] + r[i, j]) / s
+        qs[k] = (r[k, i] + r[i, k]) / s
+        qs[3] = (r[k, j] - r[j, k]) / s
+    q = np.array(qs)
     q /= np.linalg.norm(q)
     return -q if q[3] < 0 else q
 

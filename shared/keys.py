@@ -18,12 +18,12 @@ VEHICLE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
 @dataclass(frozen=True)
 class Topic:
     name: str
-    model: type[m.Message] | None  # the payload (the reply, for a queryable)
+    model: type[m.Stamped] | None  # the payload (the reply, for a queryable)
     kind: Literal["pub", "query", "liveliness"]
     rate_hz: float | None
     producer: str
     consumers: tuple[str, ...]
-    request: type[m.Message] | None = None  # queryables only
+    request: type[m.Stamped] | None = None  # queryables only
     doc: str = ""
 
 
@@ -84,6 +84,23 @@ def topic(name: str) -> Topic:
     if templ is not None and tail:
         return templ
     raise KeyError(f"no key {name!r} in the key table")
+
+
+def model_of(name: str) -> type[m.Stamped]:
+    """The message model of a published key or a queryable's reply (``KeyError`` for a
+    liveliness key, which carries none)."""
+    model = topic(name).model
+    if model is None:
+        raise KeyError(f"{name} carries no message")
+    return model
+
+
+def request_of(name: str) -> type[m.Stamped]:
+    """The request model of a queryable key."""
+    request = topic(name).request
+    if request is None:
+        raise KeyError(f"{name} is not a queryable")
+    return request
 
 
 class Keys:

@@ -10,7 +10,7 @@ A field can pin the dtype and the shape (``None`` for a free dimension)::
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import GetCoreSchemaHandler, GetJsonSchemaHandler
@@ -108,7 +108,7 @@ def _shape_text(shape) -> str:
     return "(" + ", ".join("N" if n is None else str(n) for n in shape) + ")"
 
 
-class NDArray:
+class _NDArray:
     """``NDArray[dtype, shape]`` annotates a numpy array field; see the module docstring."""
 
     def __class_getitem__(cls, params):
@@ -118,3 +118,9 @@ class NDArray:
         shape = params[1] if len(params) > 1 else None
         from typing import Annotated
         return Annotated[np.ndarray, _NDArraySpec(dtype, tuple(shape) if shape is not None else None)]
+
+
+if TYPE_CHECKING:      # the dtype and shape are data, not types: a checker sees any array
+    NDArray = Any
+else:
+    NDArray = _NDArray

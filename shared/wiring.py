@@ -26,7 +26,7 @@ import logging
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, ClassVar, Protocol
+from typing import Any, Protocol
 
 from shared import messages as m
 from shared.keys import topic
@@ -45,8 +45,13 @@ class Input:
 
 
 class Core(Protocol):
-    INPUTS: ClassVar[Mapping[str, Input]]
-    OUTPUTS: ClassVar[tuple[str, ...]]
+    """What the wiring reads of a core: its declarations (class attributes)."""
+
+    @property
+    def INPUTS(self) -> Mapping[str, Input]: ...  # noqa: N802
+
+    @property
+    def OUTPUTS(self) -> tuple[str, ...]: ...  # noqa: N802
 
 
 def messages_of(result: Any) -> Sequence[m.Message]:
@@ -148,12 +153,12 @@ class LockStep:
         self.keys = output_keys(self.cores)
         self.sink = sink
         self._routes: dict[str, list[Callable]] = {}
-        self._taps: dict[str, list[Callable[[m.Message], None]]] = {}
+        self._taps: dict[str, list[Callable[[Any], None]]] = {}
         for core in self.cores:
             for key, fn in handlers(core).items():
                 self._routes.setdefault(key, []).append(fn)
 
-    def tap(self, key: str, fn: Callable[[m.Message], None]) -> None:
+    def tap(self, key: str, fn: Callable[[Any], None]) -> None:
         """Call ``fn(msg)`` for every message on ``key`` (an observer, like ``rca echo``)."""
         topic(key)
         self._taps.setdefault(key, []).append(fn)

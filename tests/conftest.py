@@ -38,6 +38,20 @@ def wait_until(predicate, timeout: float = 5.0, period: float = 0.02) -> bool:
     return predicate()
 
 
+def read_until(stream, text: str, limit: int = 200) -> list[str]:
+    """Read lines of a child's output until one contains ``text`` (its ready line); the lines
+    read.  Fails if the stream ends first."""
+    lines = []
+    for _ in range(limit):
+        line = stream.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"no line with {text!r} in {lines!r}")
+
+
 @pytest.fixture
 def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from training.common import batches, fit, flip, nt_xent, predict, seed_all, to_input
+from training.common import batches, fit, flip, nt_xent, predict, seed_all
 from training.nets import SpectrumAutoencoder, TextureEncoder
 from training.settings import TrainSettings
 

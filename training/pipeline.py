@@ -9,7 +9,6 @@ epoch is checkpointed).
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import asdict
@@ -18,11 +17,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.common import (SPECTRUM_EPS, patch_norm, pick_device, predict, seed_all,
-                             spectrum_targets, split, to_input)
+from training.common import (
+    SPECTRUM_EPS,
+    patch_norm,
+    pick_device,
+    predict,
+    seed_all,
+    spectrum_targets,
+    split,
+    to_input,
+)
 from training.dataset import Dataset
-from training.settings import TrainSettings
 from training.sessions import DatasetError
+from training.settings import TrainSettings
 
 log = logging.getLogger("rca.train")
 PURE = 0.999            # windows all on one class count for the clustering metrics

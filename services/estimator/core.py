@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Literal
 
 import numpy as np
 
@@ -89,7 +90,7 @@ class EstimatorCore:
         self._r_filter: np.ndarray | None = None   # filter orientation, base in odom
         self._last_quat: tuple | None = None        # the last odometry orientation
         self._position = (0.0, 0.0, 0.0)
-        self._next_comfort = None
+        self._next_comfort: int | None = None
         self.counters = {"imu_dropped_nonfinite": 0, "imu_out_of_order": 0,
                          "odom_out_of_order": 0, "states_from_filter": 0, "spectrum_gaps": 0,
                          "rate_mismatches": 0, "bias_updates": 0}
@@ -149,6 +150,7 @@ class EstimatorCore:
         # before any has come, the first IMU samples wait as long for it, so the start does
         # not depend on which of the two streams the bus happens to deliver first
         since = newest_odom if newest_odom is not None else self._first_imu_stamp
+        assert since is not None       # set by the first IMU sample, before this runs
         live = self._last_imu_stamp - since < timeout_ns
         while self._pending:
             imu = self._pending[0]
@@ -196,7 +198,7 @@ class EstimatorCore:
             self._r_filter = None       # restarts from the odometry orientation when needed
             self._last_quat = quat
             self._position = position
-            source = "odometry"
+            source: Literal["odometry", "imu_filter"] = "odometry"
         else:
             r = self._filter_orientation(np.array(gyro), np.array([f.x, f.y, f.z]), min(dt, 0.05))
             quat = tuple(geometry.matrix_to_quat(r))

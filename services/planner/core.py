@@ -47,11 +47,11 @@ class RollingGrid:
         self.n = int(round(size / resolution))
         self.value = np.full((self.n, self.n), np.nan, np.float32)
         self.seen = np.zeros((self.n, self.n), np.int64)
-        self.ox = self.oy = None       # odom coordinates of cell (0, 0)'s corner
+        self.ox = self.oy = math.nan   # odom coordinates of cell (0, 0)'s corner (nan: none yet)
 
     def recentre(self, x: float, y: float) -> None:
         half = self.n * self.res / 2
-        if self.ox is None:
+        if math.isnan(self.ox):
             self.ox, self.oy = x - half, y - half
             return
         cx, cy = self.ox + half, self.oy + half
@@ -76,7 +76,7 @@ class RollingGrid:
         self.seen[r[inside], c[inside]] = stamp
 
     def read(self, x, y, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
-        if self.ox is None:
+        if math.isnan(self.ox):
             return np.full(np.shape(x), default, np.float32)
         r, c, inside = self.cells(x, y)
         rr, cc = np.clip(r, 0, self.n - 1), np.clip(c, 0, self.n - 1)
@@ -168,8 +168,8 @@ class PlannerCore:
         self.state: m.VehicleState | None = None
         self.goal: m.Goal | None = None
         self.estop = False
-        self.last_costmap = None
-        self._next_cycle = None
+        self.last_costmap: int | None = None
+        self._next_cycle: int | None = None
         self._best: tuple[float, int | None] = (math.inf, None)
         self.v = Smoother(s.max_accel, s.max_jerk)
         self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
@@ -204,10 +204,10 @@ class PlannerCore:
             if st.header.stamp <= stamp:
                 best = st
                 break
-        st = best or (self._states[0] if self._states else None)
-        if st is None:
+        found = best or (self._states[0] if self._states else None)
+        if found is None:
             return None
-        return st.position.x, st.position.y, geometry.yaw_of(st.orientation.as_array())
+        return found.position.x, found.position.y, geometry.yaw_of(found.orientation.as_array())
 
     def on_costmap(self, cm: m.Costmap) -> list[m.Message]:
         cost = np.asarray(cm.cost, np.float32)
@@ -246,14 +246,14 @@ class PlannerCore:
         count = np.bincount(cell, minlength=n * n)
         seen = (count > 0).reshape(n, n)
         mean = (np.bincount(cell, z, minlength=n * n) / np.maximum(count, 1)).reshape(n, n)
-        top = np.full(n * n, -np.inf)
-        np.maximum.at(top, cell, z)
-        top = top.reshape(n, n)
+        flat_top = np.full(n * n, -np.inf)
+        np.maximum.at(flat_top, cell, z)
+        top = flat_top.reshape(n, n)
         # a step: a neighbouring cell (8-neighbourhood) whose mean height differs by more than
         # max_step; a ramp's slope over one cell stays far below it, a curb does not
         m_in = np.where(seen, mean, np.nan)
         padded = np.pad(m_in, 1, constant_values=np.nan)
-        step = np.zeros((n, n))
+        step: np.ndarray = np.zeros((n, n))
         with np.errstate(invalid="ignore"):
             for i in range(3):
                 for j in range(3):
@@ -308,6 +308,7 @@ class PlannerCore:
             return self._stop(stamp, "no goal", "idle", dt, urgent=False)
         if self.last_costmap is None or stamp - self.last_costmap > s.costmap_timeout * 1e9:
             return self._stop(stamp, "costmap stale", dt=dt)
+        assert self.state is not None        # on_state set it before the cycle
         x, y = self.state.position.x, self.state.position.y
         yaw = geometry.yaw_of(self.state.orientation.as_array())
         goal = self.goal
@@ -319,7 +320,7 @@ class PlannerCore:
             goal_dir = math.atan2(dy, dx) - yaw
         else:
             distance = None
-            goal_dir = goal.heading - yaw
+            goal_dir = (goal.heading or 0.0) - yaw     # a goal has a point or a heading
         goal_dir = math.atan2(math.sin(goal_dir), math.cos(goal_dir))
         comfort = s.comfort_weight * self._progress(stamp, distance)
         choice = self._choose(x, y, yaw, stamp, goal_dir, distance, comfort)

@@ -67,7 +67,7 @@ class RecorderCore:
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.writer = SessionWriter(path, self.vehicle, self.s.compression)
-            self.writer.metadata("rca.session", {**self.session_meta, "part": self._part})
+            self.writer.metadata("rca.session", {**self.session_meta, "part": str(self._part)})
         except OSError as exc:
             self._fail(f"cannot write {path}: {exc.strerror or exc}")
             return None
@@ -79,8 +79,8 @@ class RecorderCore:
         """Close the session's file with its drop counts, summary and index."""
         if self.writer is not None:
             try:
-                self.writer.metadata("rca.drops", {k: v for k, v in (drops or {}).items()})
-                self.writer.metadata("rca.invalid", {"count": self.invalid})
+                self.writer.metadata("rca.drops", {k: str(v) for k, v in (drops or {}).items()})
+                self.writer.metadata("rca.invalid", {"count": str(self.invalid)})
                 self.bytes_written += self.writer.bytes
                 self.writer.close()
             except OSError as exc:

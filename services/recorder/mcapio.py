@@ -9,6 +9,7 @@ metadata ``rca.invalid = true``, no schema).  ``log_time`` is the receive time
 
 from __future__ import annotations
 
+import builtins
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -75,7 +76,7 @@ class SessionWriter:
             self._channels[(key, valid)] = cid
         return cid
 
-    def add(self, key: str, payload: bytes, log_time: int) -> bool:
+    def add(self, key: str, payload: builtins.bytes, log_time: int) -> bool:
         """Record one payload; returns whether it decoded (it is written either way)."""
         model, stamp, valid = None, log_time, False
         try:
@@ -170,7 +171,7 @@ class ChannelInfo:
     def rate(self) -> float:
         """From the header stamps of the valid messages."""
         valid = self.count - self.invalid
-        if valid < 2 or not self.last or self.last == self.first:
+        if valid < 2 or self.first is None or self.last is None or self.last == self.first:
             return 0.0
         return (valid - 1) / ((self.last - self.first) * 1e-9)
 

@@ -57,8 +57,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     if args.record:
-        from services.sim.offline import record
         from tqdm import tqdm
+
+        from services.sim.offline import record
         total = args.duration or None
         try:
             with tqdm(total=total, unit="sim s", desc=f"recording {args.scenario}") as bar:

@@ -107,7 +107,7 @@ class SimCore:
         self.az = 0.0
         self._road = contact
         self._cmd = (0.0, 0.0)
-        self._cmd_time = None
+        self._cmd_time: int | None = None
         self._route = list(scenario.route) * scenario.route_loops
         self._route_i = 0
         self._wx = np.array([p[0] for p in chassis.wheels])
@@ -324,6 +324,8 @@ class SimCore:
 
     def render_now(self) -> np.ndarray:
         """The camera frame at the current pose (RGB), on the ground the chair stands on."""
+        if self.renderer is None:
+            raise RuntimeError("this sim was made with render=False")
         ground = float(self.world.elevation(self.x, self.y))
         return self.renderer.render(pose_matrix(self.x, self.y, self.z, self.roll, self.pitch,
                                                 self.yaw), ground)

@@ -45,7 +45,7 @@ class Region(TerrainParams):
             x0, y0, x1, y1 = self.rect
             if not (x1 > x0 and y1 > y0):
                 raise ValueError("rect needs x1 > x0 and y1 > y0")
-        elif len(self.polygon) < 3:
+        elif self.polygon is not None and len(self.polygon) < 3:
             raise ValueError("a polygon needs at least 3 points")
         return self
 
@@ -53,7 +53,7 @@ class Region(TerrainParams):
         if self.rect is not None:
             x0, y0, x1, y1 = self.rect
             return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-        return list(self.polygon)
+        return list(self.polygon or [])
 
 
 class Scenario(Section):

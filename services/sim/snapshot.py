@@ -14,8 +14,9 @@ MAP_PX = 1200   # width of the map picture
 
 def drive_towards_goal(core: SimCore, seconds: float) -> None:
     """Follow the scenario's route, else head straight for its first goal, for ``seconds``."""
-    from shared import messages as m
     import math
+
+    from shared import messages as m
 
     for _ in range(int(seconds * 1e9 / core.dt_ns)):
         if not core.scenario.route and core.scenario.goals:
@@ -49,7 +50,7 @@ def top_down(core: SimCore, trajectories: dict[str, list] | None = None,
         cv2.putText(img, label, tuple(pts.min(axis=0) + [4, 14]), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                     (255, 255, 255), 1, cv2.LINE_AA)
     colours = colours or [(0, 0, 255), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
-    for (name, path), colour in zip((trajectories or {"run": core.trajectory}).items(), colours):
+    for (_name, path), colour in zip((trajectories or {"run": core.trajectory}).items(), colours):
         if len(path) > 1:
             cv2.polylines(img, [np.array([px(x, y) for x, y in path], np.int32)], False, colour,
                           2, cv2.LINE_AA)

@@ -72,7 +72,8 @@ class World:
             frac = np.clip((coord - lo) / (hi - lo), 0, 1)
             if axis.startswith("-"):
                 frac = 1 - frac
-            out[mask] = t.p.elevation + (t.p.elevation_to - t.p.elevation) * frac
+            top = t.p.elevation if t.p.elevation_to is None else t.p.elevation_to
+            out[mask] = t.p.elevation + (top - t.p.elevation) * frac
         return out
 
     def height(self, x, y) -> np.ndarray:

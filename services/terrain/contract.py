@@ -6,6 +6,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ class TerrainModel:
     classes: list[str]
     class_costs: dict[str, float]
     metadata: dict[str, str]
-    session: object
+    session: Any                  # onnxruntime.InferenceSession
 
     def run(self, patches: np.ndarray) -> np.ndarray:
         """N x 3 x S x S normalised patches -> N costs in [0, 1]."""

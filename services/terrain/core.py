@@ -147,6 +147,8 @@ class TerrainCore:
         costs = backend.patch_costs(pixels, self.grid)
         grid = backend.grid_costs(self.projection)
         if grid is None:
+            if costs is None:
+                raise TypeError(f"backend {backend.name} gave neither patch nor grid costs")
             grid = self.projection.costmap(costs)
         elif costs is None:
             costs = self.projection.patch_means(grid)

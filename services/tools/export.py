@@ -1,4 +1,5 @@
-"""``rca export foxglove IN OUT`` (and ``rca export onnx``, trained models): an MCAP the Foxglove app and rerun open as they are.
+"""``rca export foxglove IN OUT`` (and ``rca export onnx``, trained models): an MCAP the
+Foxglove app and rerun open as they are.
 
 Well-known foxglove-sdk schemas where there is one: the camera as
 ``CompressedImage`` (JPEG) or ``RawImage``, costmaps as ``Grid``, poses

@@ -8,9 +8,9 @@ import pytest
 
 from services.cli import main
 from services.planner.closed_loop import drive
-from services.terrain.backends import backend_names
 from services.recorder.mcapio import read
 from services.sim import scenario as scenarios
+from services.terrain.backends import backend_names
 from shared import messages as m
 from shared.codec import decode
 from shared.comfort import session_pmi

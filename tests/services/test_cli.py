@@ -7,7 +7,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -98,7 +97,7 @@ def test_echo_prints_messages_from_the_bus(endpoint):
                                     stdout=subprocess.PIPE, text=True, cwd=ROOT)
             assert wait_until(lambda: "echo" in bus.alive(0.5), 15)
             pub = bus.publisher("goal")
-            time.sleep(0.3)
+            assert wait_until(lambda: pub.matched, 10)
             pub.put(m.Goal(header=m.Header(stamp=5, frame_id="odom"), point=m.Point2D(x=3, y=1)))
             pub.put(m.Goal(header=m.Header(stamp=6, frame_id="base_link"), heading=0.5))
             out, _ = echo.communicate(timeout=20)

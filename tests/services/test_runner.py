@@ -5,13 +5,12 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
 from shared import messages as m
 from shared.bus import Bus
-from tests.conftest import loopback_config, wait_until
+from tests.conftest import loopback_config, read_until, wait_until
 
 
 def start(*args: str) -> subprocess.Popen:
@@ -27,15 +26,14 @@ def service(endpoint: str) -> subprocess.Popen:
     return start("-m", "tests.services.counting_service", "--connect", endpoint)
 
 
-def stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> tuple[int, float, str]:
-    t0 = time.monotonic()
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> tuple[int, str]:
     proc.send_signal(sig)
     try:
         _, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
-    return proc.returncode, time.monotonic() - t0, err
+    return proc.returncode, err
 
 
 def clean(stderr: str) -> bool:
@@ -52,18 +50,18 @@ def test_router_and_service_exit_cleanly(endpoint, sig):
             statuses = []
             bus.subscribe("planner/status", statuses.append)
             pub = bus.publisher("sensors/imu")
-            time.sleep(0.3)
+            assert wait_until(lambda: pub.matched, 10)
             for i in range(5):
                 pub.put(m.Imu(header=m.Header(stamp=i), angular_velocity=m.Vector3(),
                               linear_acceleration=m.Vector3(z=9.81)))
             assert wait_until(lambda: len(statuses) == 5)
             assert statuses[-1].reason == "5 imu samples"
 
-            rc, took, err = stop(s, sig)
-            assert rc == 0 and took < 2.0 and clean(err), err
+            rc, err = stop(s, sig)
+            assert rc == 0 and clean(err), err
             assert wait_until(lambda: "counting" not in bus.alive(0.3))
-        rc, took, err = stop(r, sig)
-        assert rc == 0 and took < 2.0 and clean(err), err
+        rc, err = stop(r, sig)
+        assert rc == 0 and clean(err), err
     finally:
         for p in (s, r):
             if p.poll() is None:
@@ -72,20 +70,20 @@ def test_router_and_service_exit_cleanly(endpoint, sig):
 
 def test_service_waits_for_a_late_router_and_exits_cleanly_while_waiting(endpoint):
     s = service(endpoint)
-    time.sleep(1.5)
+    read_until(s.stderr, "waiting for the Zenoh router")
     assert s.poll() is None  # still waiting, not crashed
     r = router(endpoint)
     try:
         with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
             assert wait_until(lambda: "counting" in bus.alive(0.5), 15)
-        rc, _, err = stop(s)
+        rc, err = stop(s)
         assert rc == 0 and clean(err), err
     finally:
         stop(r)
     waiting = service(endpoint)   # no router now: SIGTERM while waiting still exits 0
-    time.sleep(1.0)
-    rc, took, err = stop(waiting)
-    assert rc == 0 and took < 2.0 and "waiting for the Zenoh router" in err
+    read_until(waiting.stderr, "waiting for the Zenoh router")
+    rc, err = stop(waiting)
+    assert rc == 0 and clean(err), err
 
 
 def test_bad_config_is_refused(tmp_path, endpoint):

@@ -6,7 +6,6 @@ import subprocess
 import sys
 import textwrap
 import threading
-import time
 
 import pytest
 
@@ -72,9 +71,10 @@ def test_garbage_interleaved_with_valid_delivers_every_valid_one(bus_pair):
 
 def test_keep_newest_drops_the_oldest_and_counts(bus_pair):
     server, client = bus_pair
-    got, release = [], threading.Event()
+    got, inside, release = [], threading.Event(), threading.Event()
 
     def slow(msg):
+        inside.set()
         release.wait(5)
         got.append(msg.header.seq)
 
@@ -82,13 +82,13 @@ def test_keep_newest_drops_the_oldest_and_counts(bus_pair):
     wait_matched(client, IMU)
     pub = client.publisher(IMU, block=True)
     pub.put(imu(0))
-    time.sleep(0.3)  # the first message is now inside the slow handler
+    assert inside.wait(5)            # the first message is now inside the slow handler
     for i in range(1, 11):
         pub.put(imu(i))
-    time.sleep(0.5)
+    # all ten arrived while the handler was busy: two kept, eight dropped and counted
+    assert wait_until(lambda: server.snapshot(1.0).keys[IMU].drops >= 8)
     release.set()
     assert wait_until(lambda: len(got) == 3)
-    time.sleep(0.2)
     assert got == [0, 9, 10]
     assert server.snapshot(1.0).keys[IMU].drops == 8
 
@@ -121,9 +121,18 @@ def backend_handler(request: m.BackendRequest) -> m.BackendReply:
 def test_queryable_replies_and_errors(bus_pair):
     server, client = bus_pair
     server.queryable("terrain/backend", backend_handler)
-    time.sleep(0.3)
     req = m.BackendRequest(header=m.Header(stamp=1))
-    reply = client.request("terrain/backend", req)
+    replies = []
+
+    def answered() -> bool:          # the queryable's declaration has reached the client
+        try:
+            replies.append(client.request("terrain/backend", req, timeout=0.5))
+            return True
+        except RequestError:
+            return False
+
+    assert wait_until(answered, 10)
+    reply = replies[-1]
     assert reply.current == "rca" and reply.available == ["rca", "semantic"]
     with pytest.raises(RequestError, match="unknown backend 'nope'"):
         client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=1), op="set",
@@ -194,7 +203,7 @@ PUBLISHER = textwrap.dedent("""
         pub = bus.publisher("sensors/imu", block=True)
         for i in range(int(sys.argv[2])):
             pub.put(imu(i))
-        time.sleep(0.5)
+        sys.stdin.readline()     # the parent says when it has everything
 """)
 
 
@@ -202,9 +211,12 @@ def test_two_processes_exchange_typed_messages(endpoint):
     got = []
     with Bus(loopback_config(listen=endpoint), "parent") as bus:
         bus.subscribe(IMU, got.append)
-        child = subprocess.run([sys.executable, "-c", PUBLISHER, endpoint, "300"], timeout=60,
-                               capture_output=True, text=True)
-        assert child.returncode == 0, child.stderr
-        assert wait_until(lambda: len(got) == 300)
+        child = subprocess.Popen([sys.executable, "-c", PUBLISHER, endpoint, "300"],
+                                 stdin=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert wait_until(lambda: len(got) == 300, 60)
+        finally:
+            _, err = child.communicate("done\n", timeout=60)
+        assert child.returncode == 0, err
     assert [g.header.seq for g in got] == list(range(300))
     assert all(g == imu(i).model_copy(update={"header": g.header}) for i, g in enumerate(got))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from shared.comfort import PmiWeights, pmi, session_pmi
-from shared.spectra import (WINDOW, SpectrumWindower, amplitude_spectrum, bins, frequencies)
+from shared.spectra import WINDOW, SpectrumWindower, amplitude_spectrum, bins, frequencies
 
 RATE = 200.0
 PERIOD_NS = 5_000_000

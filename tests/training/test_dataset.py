@@ -9,8 +9,14 @@ import pytest
 from shared import geometry
 from shared.camera import PinholeCamera
 from shared.config import load_config
-from training.dataset import DatasetSettings, Drops, Footprint, bev_homography, bev_patch, \
-    footprints
+from training.dataset import (
+    DatasetSettings,
+    Drops,
+    Footprint,
+    bev_homography,
+    bev_patch,
+    footprints,
+)
 
 
 @pytest.fixture

@@ -34,8 +34,8 @@ def trained(session, tmp_path_factory) -> Path:
 
 
 def test_quick_training_makes_models_the_terrain_service_serves(trained, session):
-    from services.terrain.config import TerrainSettings
     from services.terrain.backends import make_backend
+    from services.terrain.config import TerrainSettings
     from services.terrain.core import TerrainCore
     from shared.camera import PinholeCamera
     from training.sessions import load_session
@@ -85,16 +85,15 @@ def _write(path: Path, messages) -> Path:
 
 
 def _sim_messages(seconds: float, render: bool = True):
-    core = SimCore(scenarios.load(str(MINI)), load_config(env={}), seed=0, render=render)
-    from services.sim.offline import KEYS
+    """(key, message) of a short drive of the sim and the estimator, in lock-step."""
     from services.estimator.core import EstimatorCore
-    est = EstimatorCore()
-    out = []
+    from shared.wiring import LockStep
+
+    core = SimCore(scenarios.load(str(MINI)), load_config(env={}), seed=0, render=render)
+    out: list = []
+    loop = LockStep([core, EstimatorCore()], sink=lambda key, msg: out.append((key, msg)))
     while core.t_ns < seconds * 1e9:
-        for msg in core.step():
-            extra = est.on_imu(msg) if isinstance(msg, m.Imu) else \
-                est.on_odom(msg) if isinstance(msg, m.Odometry) else []
-            out += [(KEYS[type(x)], x) for x in [msg, *extra]]
+        loop.step(core)
     return out
 
 

@@ -44,7 +44,7 @@ class Backend(ABC):
         """A costmap made without the image (geometry); None for image backends."""
         return None
 
-    def on_points(self, msg: m.PointCloud) -> None:
+    def on_points(self, msg: m.PointCloud) -> None:  # noqa: B027 (optional for image backends)
         """The newest ``sensors/points`` (geometric backends use them)."""
 
 

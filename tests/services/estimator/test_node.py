@@ -7,7 +7,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 from mcap.reader import make_reader
@@ -54,7 +53,7 @@ def test_estimator_node_live_and_offline_agree(endpoint, tmp_path):
             assert wait_until(lambda: "estimator" in bus.alive(0.5), 20)
             pubs = {m.Imu: bus.publisher("sensors/imu", block=True),
                     m.Odometry: bus.publisher("odom", block=True)}
-            time.sleep(0.5)
+            assert wait_until(lambda: all(p.matched for p in pubs.values()), 10)
             for msg in ride.messages():
                 pubs[type(msg)].put(msg)
             bus.session.put(bus.keys["sensors/imu"], b"\x00 garbage on the wire")

@@ -44,7 +44,7 @@ class World:
         return m.Costmap(header=m.Header(stamp=self.t, frame_id="base_link"), resolution=0.1,
                          origin_x=0.0, origin_y=-4.0, cost=cost, backend="test")
 
-    def step(self, seconds: float) -> "World":
+    def step(self, seconds: float) -> World:
         for _ in range(int(seconds * 200)):
             st = m.VehicleState(
                 header=m.Header(stamp=self.t, frame_id="odom"),

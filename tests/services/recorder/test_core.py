@@ -72,7 +72,7 @@ def test_flush_interval_bounds_what_a_crash_loses(tmp_path):
     kept = list(read([crashed]))
     assert 400 - len(kept) <= 100                          # at most 0.5 s lost
     assert [r.data for r in kept] == [imu(i) for i in range(len(kept))]
-    with open(crashed, "rb") as f, pytest.raises(Exception):
+    with open(crashed, "rb") as f, pytest.raises(Exception):  # noqa: B017 (any reader error)
         make_reader(f).get_summary()                       # no index: the seeking reader fails
     n, complete = recover(crashed, tmp_path / "fixed.mcap", "wheelchair")
     assert n == len(kept) and not complete

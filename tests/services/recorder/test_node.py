@@ -61,6 +61,8 @@ def test_round_trip_garbage_sigterm_and_foxglove(endpoint, tmp_path):
             prefix = bus.keys.prefix + "/"
             bus.subscribe_raw(bus.keys.all, lambda key, payload: seen[key[len(prefix):]].append(
                 payload) if key[len(prefix):] in seen else None)
+            stats: list[m.Stats] = []
+            bus.subscribe("stats/recorder", stats.append)
             stack.start("recorder", "recorder", "--out", str(tmp_path))
             assert wait_until(lambda: "recorder" in bus.alive(0.5), 20)
             out = subprocess.run(RCA + ["record", "start", "--connect", endpoint],
@@ -69,11 +71,11 @@ def test_round_trip_garbage_sigterm_and_foxglove(endpoint, tmp_path):
             stack.start("sim", "sim", "--scenario", "tour", "--speed", "3")
             assert wait_until(lambda: len(seen["sensors/camera/image"]) >= 50, 60)  # 10 s
             bus.session.put(bus.keys["sensors/imu"], b"\x00 not msgpack")
-            time.sleep(0.3)
+            # the recorder has written the bad bytes (flagged invalid) before the status
+            assert wait_until(lambda: any(st.counters.get("invalid", 0) >= 1 for st in stats), 20)
             status = bus.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0)))
             assert status.recording and status.messages > 2000 and not status.drops
             stack.stop("sim")
-            time.sleep(0.5)
             assert stack.stop("recorder") == 0
     finally:
         stack.close()
@@ -143,6 +145,8 @@ def test_replay_through_the_estimator_gives_the_live_spectra(endpoint, tmp_path)
     stack = Stack(endpoint)
     try:
         with bus_for(endpoint) as bus:
+            heard: list[m.Spectrum] = []
+            bus.subscribe("state/spectrum", heard.append)
             stack.start("recorder", "recorder", "--out", str(tmp_path), "--autostart")
             stack.start("estimator", "estimator")
             assert wait_until(lambda: {"recorder", "estimator"} <= set(bus.alive(0.5)), 20)
@@ -150,7 +154,9 @@ def test_replay_through_the_estimator_gives_the_live_spectra(endpoint, tmp_path)
                               "--duration", "6")
             assert sim.wait(timeout=60) == 0            # the sim stops by itself after 6 s
             stack.procs.pop("sim")
-            time.sleep(0.8)
+            # 6 s of IMU at 200 Hz make (1200 - 256) // 128 + 1 = 8 windows; the recorder
+            # hears them as this test does
+            assert wait_until(lambda: len(heard) >= 8, 20), len(heard)
             assert stack.stop("recorder") == 0
         path = str(next(tmp_path.glob("*.mcap")))
         live = [decode(m.Spectrum, r.data) for r in read([path])

@@ -11,10 +11,10 @@ import pytest
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.terrain import onnx_builder as build
-from services.terrain.config import TerrainSettings
-from services.terrain.contract import ContractError, load
 from services.terrain.backends import make_backend
 from services.terrain.backends.geometric import GeometricBackend
+from services.terrain.config import TerrainSettings
+from services.terrain.contract import ContractError, load
 from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.camera import PinholeCamera

@@ -1,14 +1,14 @@
 """The supervisor and the status monitor, without the stack."""
 
+import subprocess
 import sys
-import time
 
 import numpy as np
 
 from services.up.monitor import StackMonitor
 from services.up.supervisor import Spec, Supervisor
 from shared import messages as m
-from tests.conftest import wait_until
+from tests.conftest import read_until, wait_until
 
 
 def test_a_crashing_child_is_restarted_up_to_the_limit():
@@ -25,10 +25,8 @@ def test_a_crashing_child_is_restarted_up_to_the_limit():
         assert any("giving up" in e for e in events)
         assert sup.running("sleeper")
     finally:
-        t = time.monotonic()
         codes = sup.stop(timeout=5)
-    assert codes["sleeper"] != 0 and not sup.running("sleeper")      # SIGTERM
-    assert time.monotonic() - t < 5
+    assert codes["sleeper"] == -15 and not sup.running("sleeper")    # SIGTERM, not a kill
     assert sup.poll() == []                                          # no restarts once stopping
 
 
@@ -37,9 +35,10 @@ def test_a_child_that_ignores_sigterm_is_killed():
                                         "import signal, time\n"
                                         "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
                                         "print('ready', flush=True)\n"
-                                        "time.sleep(60)"])], log=lambda e: None)
+                                        "time.sleep(60)"])], log=lambda e: None,
+                     stdout=subprocess.PIPE, text=True)
     sup.start()
-    time.sleep(0.5)
+    read_until(sup.children["stubborn"].proc.stdout, "ready")   # SIGTERM is ignored from now
     codes = sup.stop(timeout=0.5)
     assert codes["stubborn"] == -9
 

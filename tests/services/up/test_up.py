@@ -4,14 +4,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from services.recorder.mcapio import info, read_metadata
-from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import free_port, loopback_config, wait_until
 
@@ -131,7 +129,11 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
 
 def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resumes(
         tmp_path, endpoint):
-    with Up(tmp_path, endpoint, "--backend", "geometric") as up:
+    # a restarted terrain service is back within about 0.6 s of sensor time: a costmap
+    # timeout of 0.25 s makes the gap one the planner must stop for, whatever the load
+    config = tmp_path / "vehicle.toml"
+    config.write_text("[planner]\ncostmap_timeout = 0.25\n")
+    with Up(tmp_path, endpoint, "--backend", "geometric", "--config", str(config)) as up:
         watch = up.watch
         assert wait_until(lambda: watch.driving() and len(watch.costmaps) > 5, 30)
         os.kill(_stack_pids(endpoint)["terrain"], signal.SIGKILL)
@@ -139,8 +141,8 @@ def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resum
         assert wait_until(lambda: any(s.state == "stopped" and "costmap" in s.reason
                                       for s in watch.status if s.header.stamp > last), 10)
         stop = next(s for s in watch.status if s.header.stamp > last and s.state == "stopped")
-        # the planner stops within its 0.5 s costmap timeout (plus one 20 Hz cycle)
-        assert stop.header.stamp - last <= 0.55e9
+        # the planner stops within its costmap timeout (plus one 20 Hz cycle)
+        assert stop.header.stamp - last <= 0.30e9
         assert wait_until(lambda: "terrain exited" in up.log(), 10)
         assert wait_until(lambda: any(c.header.stamp > last for c in watch.costmaps), 30)
         back = next(c.header.stamp for c in watch.costmaps if c.header.stamp > last)
@@ -163,7 +165,7 @@ def test_sigint_stops_every_process_and_closes_the_recording(tmp_path, endpoint)
         assert wait_until(lambda: set(_stack_pids(endpoint)) >= {"router", "estimator",
                                                                  "terrain", "planner",
                                                                  "recorder", "sim"}, 20)
-        time.sleep(3)
+        assert wait_until(lambda: len(up.watch.costmaps) > 5, 30)
         up.proc.send_signal(signal.SIGINT)
         assert up.proc.wait(timeout=60) == 130
     assert wait_until(lambda: not _stack_pids(endpoint), 5), _stack_pids(endpoint)
