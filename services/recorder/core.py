@@ -55,7 +55,11 @@ class RecorderCore:
             return self.writer.path
         now_ns = time.time_ns() if now_ns is None else now_ns
         stamp = time.strftime("%Y-%m-%dT%H-%M-%SZ", time.gmtime(now_ns / 1e9))
-        self._session, self._part = f"{stamp}_{self.vehicle}", 0
+        session, n = f"{stamp}_{self.vehicle}", 1
+        while any(self.out_dir.glob(f"{session}_[0-9][0-9][0-9].mcap")):  # a second session
+            n += 1                                                       # in the same second
+            session = f"{stamp}-{n}_{self.vehicle}"
+        self._session, self._part = session, 0
         self.session_meta = dict(metadata)
         self.files = []
         self.messages = self.bytes_written = self.invalid = 0

@@ -182,3 +182,49 @@ def test_replay_through_the_estimator_gives_the_live_spectra(endpoint, tmp_path)
     assert [s.start_stamp for s in again[:len(live)]] == [s.start_stamp for s in live]
     worst = max(np.abs(a.amplitudes - b.amplitudes).max() for a, b in zip(again, live))
     assert worst <= 1e-6
+
+
+def test_a_stop_waits_for_the_batch_in_flight(bus_pair, tmp_path):
+    """A stop that comes while the writer holds a batch: every message the recorder took is
+    in the file (sessions started and stopped again and again under a full queue)."""
+    from services.recorder.node import RecorderNode
+
+    server, client = bus_pair
+    node = RecorderNode(server, loopback_config(), str(tmp_path))
+    pub = client.publisher("sensors/imu", block=True)
+    pattern = server.keys.all
+    try:
+        for session in range(6):
+            client.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0),
+                                                                 op="start"))
+            assert wait_until(lambda: pub.matched, 10)
+            before = server.snapshot(1.0).keys.get(pattern, m.KeyStats()).msgs_in
+            for i in range(400):
+                pub.put(m.Imu(header=m.Header(stamp=session * 1_000_000 + i),
+                              angular_velocity=m.Vector3(),
+                              linear_acceleration=m.Vector3(z=9.81)))
+            # all 400 reached the recorder; the writer may still hold the last batch
+            assert wait_until(lambda: server.snapshot(1.0).keys[pattern].msgs_in >= before + 400,
+                              20)
+            reply = client.request("recorder/control", m.RecorderRequest(
+                header=m.Header(stamp=0), op="stop"))
+            assert not reply.recording and reply.drops == {}
+            imu = [r for r in read([reply.path]) if r.topic.endswith("/sensors/imu")]
+            assert len(imu) == 400, (session, len(imu))
+    finally:
+        node.close()
+
+
+def test_autostart_that_cannot_record_exits_2_with_the_reason(endpoint, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    stack = Stack(endpoint)
+    try:
+        out = subprocess.run(RCA + ["recorder", "--out", str(blocker / "sessions"), "--autostart",
+                                    "--connect", endpoint], capture_output=True, text=True,
+                             timeout=60)
+    finally:
+        stack.close()
+    assert out.returncode == 2, out.stderr
+    assert "refusing to start recorder: cannot record" in out.stderr
+    assert "Traceback" not in out.stderr

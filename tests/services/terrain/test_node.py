@@ -124,3 +124,53 @@ def test_a_bad_model_refuses_to_start(endpoint, tmp_path):
         router.wait(timeout=10)
     assert out.returncode == 2 and "onnxruntime can open" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_infer_never_sees_a_camera_change_half_done(bus_pair, models):
+    """``terrain/infer`` runs while ``camera/info`` switches the camera back and forth: every
+    reply is the costmap of the camera the frame fits, or the size refusal, never a mix of
+    the two cameras' patch grid and projection."""
+    import threading
+
+    from services.terrain.core import TerrainCore
+    from services.terrain.node import TerrainNode
+    from shared.camera import PinholeCamera
+
+    server, client = bus_pair
+    cfg = loopback_config()
+    node = TerrainNode(server, cfg, "rca", models["rca"])
+    cam = PinholeCamera.from_settings(cfg.camera)
+    short = PinholeCamera(cam.k, cam.d, cam.width, 768, cam.base_from_camera)
+    ramp = np.tile(np.linspace(0, 255, cam.width).astype(np.uint8)[None, :, None],
+                   (cam.height, 1, 3))
+    frame = m.Image.from_array(m.Header(stamp=7), ramp)
+    expected = TerrainCore(node.s, cam, node.core.backend).evaluate(frame, node.core.backend)[1]
+    infos = client.publisher("sensors/camera/info")
+    assert wait_until(lambda: infos.matched, 10)
+    stop = threading.Event()
+
+    def flip():
+        i = 0
+        while not stop.is_set():
+            infos.put((short if i % 2 else cam).to_info(m.Header(stamp=i)))
+            i += 1
+            stop.wait(0.003)
+
+    flipper = threading.Thread(target=flip)
+    flipper.start()
+    answers, refusals = 0, 0
+    try:
+        for _ in range(60):
+            try:
+                got = client.request("terrain/infer", m.InferRequest(header=m.Header(stamp=7),
+                                                                     image=frame), timeout=10)
+            except RequestError as exc:
+                assert "the camera is 1280x768" in str(exc), exc
+                refusals += 1
+                continue
+            np.testing.assert_array_equal(got.cost, expected.cost)
+            answers += 1
+    finally:
+        stop.set()
+        flipper.join()
+    assert answers + refusals == 60
