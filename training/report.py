@@ -17,17 +17,36 @@ def _fmt(v, pct=False) -> str:
 
 
 def write_report(pipe, summary: dict, out_dir) -> Path:
+    """``report.md`` with the metrics table, the models, the figures and every number."""
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     out = Path(out_dir)
     figs = out / "report"
     figs.mkdir(parents=True, exist_ok=True)
+    _plot_features(pipe, figs)
+    _plot_training(pipe, summary, figs)
+    model = summary["model"]
+    if "regions" in model:
+        _plot_regions(model, figs)
+    lines = _metrics_lines(pipe.ds, summary) + _model_lines(summary)
+    lines += ["", "![features](report/features.png)", "", "![training](report/training.png)"]
+    if "regions" in model:
+        lines += ["", "![regions](report/regions.png)"]
+    lines += ["", "## Everything", "", "```json", json.dumps(summary, indent=1, default=float),
+              "```", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    (figs / "metrics.json").write_text(json.dumps(summary, indent=1, default=float))
+    return path
+
+
+def _plot_features(pipe, figs: Path) -> None:
+    """The first two PCA axes of the Siamese codes, by weak label and by cluster."""
+    import matplotlib.pyplot as plt
+
     ds, cl = pipe.ds, pipe.clusters()
     labels = ds.columns["label"]
-
-    # feature space: the first two PCA axes of the Siamese codes, by weak label and cluster
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     rows = pipe._window_rows(np.arange(len(ds)))
     for name in sorted({labels[r] for r in rows}):
@@ -42,7 +61,11 @@ def write_report(pipe, summary: dict, out_dir) -> Path:
     fig.savefig(figs / "features.png", dpi=90)
     plt.close(fig)
 
-    # training curves
+
+def _plot_training(pipe, summary: dict, figs: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    cl = pipe.clusters()
     hist = {"texture": cl["history"]["texture"], "siamese": cl["history"]["siamese"],
             "cost model": pipe.model()["history"]}
     if "semantic" in summary:
@@ -59,20 +82,25 @@ def write_report(pipe, summary: dict, out_dir) -> Path:
     fig.savefig(figs / "training.png", dpi=90)
     plt.close(fig)
 
-    model = summary["model"]
-    if "regions" in model:
-        fig, ax = plt.subplots(figsize=(5.5, 4))
-        for r, v in model["regions"].items():
-            ax.scatter(v["rms_accel_z"], v["predicted_cost"])
-            ax.annotate(r, (v["rms_accel_z"], v["predicted_cost"]), fontsize=7)
-        ax.set_xlabel("measured RMS vertical acceleration, m/s²")
-        ax.set_ylabel("predicted cost (held out)")
-        ax.set_title(f"per region, Spearman {_fmt(model.get('spearman_regions'))}")
-        fig.tight_layout()
-        fig.savefig(figs / "regions.png", dpi=90)
-        plt.close(fig)
 
-    c = summary["clusters"]
+def _plot_regions(model: dict, figs: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for r, v in model["regions"].items():
+        ax.scatter(v["rms_accel_z"], v["predicted_cost"])
+        ax.annotate(r, (v["rms_accel_z"], v["predicted_cost"]), fontsize=7)
+    ax.set_xlabel("measured RMS vertical acceleration, m/s²")
+    ax.set_ylabel("predicted cost (held out)")
+    ax.set_title(f"per region, Spearman {_fmt(model.get('spearman_regions'))}")
+    fig.tight_layout()
+    fig.savefig(figs / "regions.png", dpi=90)
+    plt.close(fig)
+
+
+def _metrics_lines(ds, summary: dict) -> list[str]:
+    """The held-out metrics next to the paper's."""
+    model, c = summary["model"], summary["clusters"]
     test = c.get("test", {})
     lines = [
         "# Training report", "",
@@ -98,20 +126,17 @@ def write_report(pipe, summary: dict, out_dir) -> Path:
         sm = summary["semantic"]
         lines.append(f"| semantic baseline accuracy | {_fmt(sm['test_accuracy'], True)} | |")
         lines.append(f"| semantic Spearman per region | {_fmt(sm.get('spearman_regions'))} | |")
-    lines += ["", "## Models", "", "| file | bytes | ms per 10 patches (ORT, 2 threads) | "
-              "parity max abs diff |", "|---|---|---|---|"]
+    return lines
+
+
+def _model_lines(summary: dict) -> list[str]:
+    """The exported files: size, latency, parity; the semantic class costs."""
+    lines = ["", "## Models", "", "| file | bytes | ms per 10 patches (ORT, 2 threads) | "
+             "parity max abs diff |", "|---|---|---|---|"]
     for name, e in summary["export"].items():
         lines.append(f"| {name}.onnx | {e['bytes']} | {e['latency_ms']} | "
                      f"{max(e['max_abs_diff'].values()):.2e} |")
     if "semantic" in summary:
         lines += ["", "Semantic class costs (mean RCA cost of the class): "
                   + ", ".join(f"{k} {v}" for k, v in summary["semantic"]["class_costs"].items())]
-    lines += ["", "![features](report/features.png)", "", "![training](report/training.png)"]
-    if "regions" in model:
-        lines += ["", "![regions](report/regions.png)"]
-    lines += ["", "## Everything", "", "```json", json.dumps(summary, indent=1, default=float),
-              "```", ""]
-    path = out / "report.md"
-    path.write_text("\n".join(lines))
-    (figs / "metrics.json").write_text(json.dumps(summary, indent=1, default=float))
-    return path
+    return lines

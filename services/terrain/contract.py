@@ -45,21 +45,44 @@ class TerrainModel:
 
 def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = None,
          batch: int = 10) -> TerrainModel:
-    """Open, check, test-run and warm up a model; raises ContractError naming what is wrong."""
-    import onnxruntime as ort
+    """Open, check, test-run and warm up a model; raises ContractError naming what is wrong.
 
+    The rules, in order: the file opens in onnxruntime (:func:`_open`); the metadata
+    (:func:`_check_metadata`); the input (:func:`_check_input`); the outputs of its kind
+    (:func:`_check_outputs`); a test run on zeros (:func:`_check_test_run`).
+    """
     p = Path(path)
     if not p.is_file():
         raise ContractError(f"{path}: no such model file")
     data = p.read_bytes()
+    session = _open(path, data, threads)
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    kind, patch, size, mean, std = _check_metadata(path, meta)
+    _check_input(path, session, size)
+    classes, costs = _check_outputs(path, session, kind, meta, class_costs)
+    model = TerrainModel(path=str(p), model_id=f"{p.name}@{hashlib.sha256(data).hexdigest()[:12]}",
+                         kind=kind, patch_size=patch, input_size=size, mean=mean, std=std,
+                         classes=classes, class_costs=costs, metadata=meta, session=session)
+    _check_test_run(path, session, kind, size)
+    model.run(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
+    return model
+
+
+def _open(path: str, data: bytes, threads: int):
+    import onnxruntime as ort
+
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     try:
-        session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
     except Exception as exc:
         raise ContractError(f"{path}: not a model onnxruntime can open: {exc}") from None
-    meta = dict(session.get_modelmeta().custom_metadata_map)
+
+
+def _check_metadata(path: str, meta: dict[str, str]):
+    """The required keys, the contract version, the kind and the sizes: (kind, patch_size,
+    input_size, mean, std)."""
     missing = [k for k in REQUIRED if k not in meta]
     if missing:
         raise ContractError(f"{path}: metadata lacks {', '.join(missing)}")
@@ -79,6 +102,10 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
         raise ContractError(f"{path}: bad metadata value: {exc}") from None
     if patch < 8 or size < 4 or not np.all(std > 0):
         raise ContractError(f"{path}: patch_size, input_size and std must be positive")
+    return kind, patch, size, mean, std
+
+
+def _check_input(path: str, session, size: int) -> None:
     inputs = session.get_inputs()
     if len(inputs) != 1 or inputs[0].name != "patches":
         raise ContractError(f"{path}: the one input must be named 'patches'")
@@ -87,32 +114,38 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
             or shape[2] != size or shape[3] != size:
         raise ContractError(f"{path}: input 'patches' must be float32 N x 3 x {size} x {size}, "
                             f"is {inputs[0].type} {shape}")
+
+
+def _check_outputs(path: str, session, kind: str, meta: dict[str, str],
+                   class_costs: dict[str, float] | None) -> tuple[list[str], dict[str, float]]:
+    """An rca model's cost (and spectrum) outputs; a semantic model's logits and its class
+    cost table (``class_costs`` over the model's own): (classes, costs)."""
     outputs = {o.name: o.shape for o in session.get_outputs()}
-    classes: list[str] = []
-    costs: dict[str, float] = {}
     if kind == "rca":
         if "cost" not in outputs or len(outputs["cost"]) != 2 or outputs["cost"][1] != 1:
             raise ContractError(f"{path}: an rca model needs output 'cost' N x 1")
         if "spectrum" in outputs and outputs["spectrum"][1:] != [387]:
             raise ContractError(f"{path}: output 'spectrum' must be N x 387")
-    else:
-        try:
-            classes = list(json.loads(meta["rca.classes"]))
-            costs = {str(k): float(v) for k, v in json.loads(meta["rca.class_costs"]).items()}
-        except (KeyError, ValueError, TypeError, AttributeError) as exc:
-            raise ContractError(f"{path}: a semantic model needs rca.classes and "
-                                f"rca.class_costs: {exc}") from None
-        costs.update(class_costs or {})
-        if "logits" not in outputs or outputs["logits"][1:] != [len(classes)]:
-            raise ContractError(f"{path}: a semantic model needs output 'logits' N x "
-                                f"{len(classes)}")
-        lacking = [c for c in classes if c not in costs]
-        if lacking or not all(0.0 <= v <= 1.0 for v in costs.values()):
-            raise ContractError(f"{path}: class_costs must give every class ({lacking} lack one) "
-                                f"a cost in [0, 1]")
-    model = TerrainModel(path=str(p), model_id=f"{p.name}@{hashlib.sha256(data).hexdigest()[:12]}",
-                         kind=kind, patch_size=patch, input_size=size, mean=mean, std=std,
-                         classes=classes, class_costs=costs, metadata=meta, session=session)
+        return [], {}
+    try:
+        classes = list(json.loads(meta["rca.classes"]))
+        costs = {str(k): float(v) for k, v in json.loads(meta["rca.class_costs"]).items()}
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
+        raise ContractError(f"{path}: a semantic model needs rca.classes and "
+                            f"rca.class_costs: {exc}") from None
+    costs.update(class_costs or {})
+    if "logits" not in outputs or outputs["logits"][1:] != [len(classes)]:
+        raise ContractError(f"{path}: a semantic model needs output 'logits' N x "
+                            f"{len(classes)}")
+    lacking = [c for c in classes if c not in costs]
+    if lacking or not all(0.0 <= v <= 1.0 for v in costs.values()):
+        raise ContractError(f"{path}: class_costs must give every class ({lacking} lack one) "
+                            f"a cost in [0, 1]")
+    return classes, costs
+
+
+def _check_test_run(path: str, session, kind: str, size: int) -> None:
+    """Two rows of zeros in: every output has two rows of finite values (costs in [0, 1])."""
     probe = np.zeros((2, 3, size, size), np.float32)
     try:
         out = session.run(None, {"patches": probe})
@@ -125,5 +158,3 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
                                 f"finite values")
     if kind == "rca" and not np.all((results["cost"] >= 0) & (results["cost"] <= 1)):
         raise ContractError(f"{path}: 'cost' of the test run is outside [0, 1]")
-    model.run(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
-    return model
