@@ -157,50 +157,69 @@ def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
     return result_of(scene, backend, seed, "lockstep", run)
 
 
+class _BusRun:
+    """What ``run_zenoh`` gathers from the bus: the fields of ``closed_loop.Run``."""
+
+    def __init__(self, world):
+        import threading
+
+        self.imu: list = []
+        self.commands: list = []
+        self.trajectory: list = []
+        self.reached, self.curb_contacts, self.seconds, self.status = False, 0, 0.0, ""
+        self.world = world
+        self._blocked = False
+        self._lock = threading.Lock()     # the bus's subscriptions call from their threads
+
+    def watch(self, bus) -> None:
+        bus.subscribe("state", self.on_state)
+        bus.subscribe("sim/ground_truth", self.on_truth)
+        bus.subscribe("planner/status", self.on_status, keep=1)
+        bus.subscribe("cmd_vel", self.on_cmd)
+
+    def on_state(self, o) -> None:
+        with self._lock:
+            self.imu.append((o.header.stamp, o.linear_acceleration.z, o.angular_velocity.x,
+                             o.angular_velocity.y, o.angular_velocity.z))
+
+    def on_cmd(self, c) -> None:
+        with self._lock:
+            self.commands.append((c.header.stamp, c.twist.linear.x, c.twist.angular.z))
+
+    def on_truth(self, t) -> None:
+        with self._lock:
+            if t.blocked and not self._blocked:
+                self.curb_contacts += 1
+            self._blocked = t.blocked
+            p = t.pose.position
+            if not self.trajectory or math.hypot(p.x - self.trajectory[-1][0],
+                                                 p.y - self.trajectory[-1][1]) > 0.05:
+                self.trajectory.append((p.x, p.y))
+            self.seconds = t.header.stamp * 1e-9
+
+    def on_status(self, st) -> None:
+        self.status = f"{st.state}: {st.reason}"
+
+
 def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
               scenario: str | None = None, speed: float = 1.0) -> RunResult:
-    """The same run through the real processes: ``rca up`` on a router of its own, watched
-    from here on the bus."""
+    """The same run through the real processes: ``rca up`` on a router of its own, with the
+    same config and model, watched from here on the bus; its ``--summary`` says whether and
+    when the goal was reached."""
     import socket
     import subprocess
     import sys
     import tempfile
-    import threading
-    from types import SimpleNamespace
 
     from services.sim.world import World
+    from services.terrain.config import TerrainSettings
     from shared.bus import Bus
     from shared.config import load_config
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    run = SimpleNamespace(imu=[], commands=[], trajectory=[], reached=False, curb_contacts=0,
-                          seconds=0.0, status="", world=World(scene, seed))
-    lock = threading.Lock()
-    blocked = [False]
-
-    def on_state(o):
-        with lock:
-            run.imu.append((o.header.stamp, o.linear_acceleration.z, o.angular_velocity.x,
-                            o.angular_velocity.y, o.angular_velocity.z))
-
-    def on_truth(t):
-        with lock:
-            if t.blocked and not blocked[0]:
-                run.curb_contacts += 1
-            blocked[0] = t.blocked
-            p = t.pose.position
-            if not run.trajectory or math.hypot(p.x - run.trajectory[-1][0],
-                                                p.y - run.trajectory[-1][1]) > 0.05:
-                run.trajectory.append((p.x, p.y))
-            run.seconds = t.header.stamp * 1e-9
-
-    def on_status(st):
-        run.status = f"{st.state}: {st.reason}"
-
-    from services.terrain.config import TerrainSettings
-
+    run = _BusRun(World(scene, seed))
     model = cfg.section("terrain", TerrainSettings).models.get(backend)
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = Path(tmp) / "summary.json"
@@ -208,29 +227,22 @@ def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
                    scenario or scene.name, "--backend", backend, "--seed", str(seed),
                    "--router", endpoint, "--speed", str(speed), "--timeout",
                    str(limit_s / speed + 30), "--summary", str(summary_path)]
-        if cfg.source != "defaults":
-            command += ["--config", cfg.source]
-        if model:
-            command += ["--model", str(Path(model).resolve())]
-        log = open(Path(tmp) / "up.log", "w+")
-        up = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
-        watch = load_config(env={})
-        watch.zenoh.mode, watch.zenoh.connect = "client", [endpoint]
-        try:
-            with Bus(watch, "eval", stats=False, wait_s=30) as bus:
-                bus.subscribe("state", on_state)
-                bus.subscribe("sim/ground_truth", on_truth)
-                bus.subscribe("planner/status", on_status, keep=1)
-                bus.subscribe("cmd_vel", lambda c: run.commands.append(
-                    (c.header.stamp, c.twist.linear.x, c.twist.angular.z)))
-                code = up.wait(timeout=limit_s / speed + 120)
-        finally:
-            if up.poll() is None:
-                up.kill()
-                up.wait()
+        command += ["--config", cfg.source] if cfg.source != "defaults" else []
+        command += ["--model", str(Path(model).resolve())] if model else []
+        with open(Path(tmp) / "up.log", "w+") as log:
+            up = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+            watch = load_config(env={})
+            watch.zenoh.mode, watch.zenoh.connect = "client", [endpoint]
+            try:
+                with Bus(watch, "eval", stats=False, wait_s=30) as bus:
+                    run.watch(bus)
+                    code = up.wait(timeout=limit_s / speed + 120)
+            finally:
+                if up.poll() is None:
+                    up.kill()
+                    up.wait()
             log.seek(0)
             text = log.read()
-            log.close()
         if not summary_path.is_file():
             raise RuntimeError(f"rca up exited {code} without a summary: {text[-2000:]}")
         summary = json.loads(summary_path.read_text())

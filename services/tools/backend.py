@@ -9,7 +9,8 @@ from shared.service import add_bus_arguments, tool_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("name", nargs="?", help="rca, semantic or geometric (omit to show)")
+    parser.add_argument("name", nargs="?", help="a backend the service offers, e.g. rca, "
+                        "semantic, geometric (omit to show them)")
     parser.add_argument("--model", help="an ONNX file for the backend")
     add_bus_arguments(parser)
 

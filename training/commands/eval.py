@@ -58,72 +58,94 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="DIR", help="lockstep: record every run to MCAP")
 
 
+class _Refused(Exception):
+    """A bad argument: the message goes to stderr and ``rca eval`` exits 2."""
+
+
 def run(args: argparse.Namespace) -> int:
+    try:
+        if args.action == "spearman":
+            return _spearman(args.rankings)
+        if not args.out:
+            raise _Refused("--out DIR is required")
+        scenes, sources = _scenes(args)
+        backends, cfg, models = _stack(args)
+    except _Refused as exc:
+        print(f"rca eval{' spearman' if args.action else ''}: {exc}", file=sys.stderr)
+        return 2
+    return _evaluate(args, scenes, sources, backends, cfg, models)
+
+
+def _spearman(rankings: str | None) -> int:
+    from training import evaluation as ev
+
+    if not rankings:
+        raise _Refused("give the rankings CSV")
+    try:
+        table = ev.spearman_table(rankings)
+    except (OSError, ValueError) as exc:
+        raise _Refused(str(exc)) from None
+    print(f"{'axis':<6} {'rho':>7} {'p':>10} {'n':>5}")
+    for r in table:
+        print(f"{r['axis']:<6} {r['rho']:7.3f} {r['p']:10.3g} {r['n']:5d}")
+    return 0
+
+
+def _scenes(args) -> tuple[dict, dict]:
+    """The scenes by name, and what each was loaded from (for ``rca up --scenario``)."""
     from services.sim import scenario as scenarios
     from shared.config import ConfigError
     from training import evaluation as ev
 
-    if args.action == "spearman":
-        if not args.rankings:
-            print("rca eval spearman: give the rankings CSV", file=sys.stderr)
-            return 2
-        try:
-            table = ev.spearman_table(args.rankings)
-        except (OSError, ValueError) as exc:
-            print(f"rca eval spearman: {exc}", file=sys.stderr)
-            return 2
-        print(f"{'axis':<6} {'rho':>7} {'p':>10} {'n':>5}")
-        for r in table:
-            print(f"{r['axis']:<6} {r['rho']:7.3f} {r['p']:10.3g} {r['n']:5d}")
-        return 0
-    if not args.out:
-        print("rca eval: --out DIR is required", file=sys.stderr)
-        return 2
     names = args.scenario or ([QUICK_SCENE] if args.quick else list(ev.SCENES))
-    runs = 1 if args.quick else args.runs
+    scenes, sources = {}, {}
     try:
-        scenes, sources = {}, {}
         for n in names:
             scene = scenarios.load(n)
             scenes[scene.name], sources[scene.name] = scene, n
     except (ConfigError, ValueError, OSError) as exc:
-        print(f"rca eval: {exc}", file=sys.stderr)
-        return 2
+        raise _Refused(str(exc)) from None
+    return scenes, sources
+
+
+def _stack(args):
+    """The backends to compare, the config the stack is built from, and its model files."""
     from services.terrain.backends import backend_names
     from services.terrain.config import TerrainSettings
+    from shared.config import ConfigError
 
     backends = args.backends or list(backend_names())
     unknown = [b for b in backends if b not in backend_names()]
     if unknown:
-        print(f"rca eval: unknown backend(s) {unknown}; backends: {list(backend_names())}",
-              file=sys.stderr)
-        return 2
+        raise _Refused(f"unknown backend(s) {unknown}; backends: {list(backend_names())}")
     try:
         cfg = eval_config(args.config, args.models)
         models = cfg.section("terrain", TerrainSettings).models
     except ConfigError as exc:
-        print(f"rca eval: {exc}", file=sys.stderr)
-        return 2
+        raise _Refused(str(exc)) from None
     missing = [p for b, p in models.items() if b in backends and not Path(p).is_file()]
     if missing:
-        print(f"rca eval: no model {missing}: train one (rca train all) or give --models",
-              file=sys.stderr)
-        return 2
-    out = Path(args.out)
+        raise _Refused(f"no model {missing}: train one (rca train all) or give --models")
+    return backends, cfg, {b: p for b, p in models.items() if b in backends}
+
+
+def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, models) -> int:
+    """Every scene x run x backend, one line each, then the report."""
+    from training import evaluation as ev
+
+    runs = 1 if args.quick else args.runs
     record = Path(args.record) if args.record else None
     if record:
         record.mkdir(parents=True, exist_ok=True)
     results = []
     t0 = time.monotonic()
     for name, scene in scenes.items():
-        for i in range(runs):
-            seed = args.seed + i
+        for seed in range(args.seed, args.seed + runs):
             for backend in backends:
                 t = time.monotonic()
                 try:
                     if args.transport == "zenoh":
-                        r = ev.run_zenoh(scene, backend, seed, cfg, args.limit,
-                                         sources[name])
+                        r = ev.run_zenoh(scene, backend, seed, cfg, args.limit, sources[name])
                     else:
                         r = ev.run_lockstep(scene, backend, seed, cfg, args.limit,
                                             record / f"{name}_{backend}_{seed}.mcap"
@@ -138,9 +160,9 @@ def run(args: argparse.Namespace) -> int:
                       f"({time.monotonic() - t:.0f} s)", flush=True)
     settings = {"scenes": list(scenes), "backends": backends, "runs": runs,
                 "seed": args.seed, "transport": args.transport, "config": cfg.source,
-                "models": {b: p for b, p in models.items() if b in backends},
-                "limit_s": args.limit, "wall_s": round(time.monotonic() - t0, 1)}
-    path, check = ev.write_report(results, out, scenes, settings)
+                "models": models, "limit_s": args.limit,
+                "wall_s": round(time.monotonic() - t0, 1)}
+    path, check = ev.write_report(results, Path(args.out), scenes, settings)
     print(f"{path}: every run succeeded: {check['all_succeed']}; RCA lowest PMI in "
           f"{check['rca_lowest_pmi_scenes']} of {len(check['rca_lowest_pmi'])} scenes")
     return 0

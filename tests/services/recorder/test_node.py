@@ -204,7 +204,7 @@ def test_a_stop_waits_for_the_batch_in_flight(bus_pair, tmp_path):
                               angular_velocity=m.Vector3(),
                               linear_acceleration=m.Vector3(z=9.81)))
             # all 400 reached the recorder; the writer may still hold the last batch
-            assert wait_until(lambda: server.snapshot(1.0).keys[pattern].msgs_in >= before + 400,
+            assert wait_until(lambda n=before + 400: server.snapshot(1.0).keys[pattern].msgs_in >= n,
                               20)
             reply = client.request("recorder/control", m.RecorderRequest(
                 header=m.Header(stamp=0), op="stop"))
