@@ -136,3 +136,61 @@ def session_pmi(stamps, accel_z, gyro, rate_hz: float = 200.0, **kwargs) -> dict
     for t, az, (wx, wy, wz) in zip(stamps, accel_z, gyro):
         meter.push(int(t), float(az), float(wx), float(wy), float(wz))
     return meter.session()
+
+
+# --- ISO 2631-1 frequency weighting ----------------------------------------------------------
+
+#: ISO 2631-1:1997 Annex A: (f1, f2, f3, f4, Q4, f5, Q5, f6, Q6) in Hz of each weighting;
+#: f3 = None drops the acceleration-velocity transition's numerator, f5 = None the step
+ISO_2631_WEIGHTINGS = {
+    "Wk": (0.4, 100.0, 12.5, 12.5, 0.63, 2.37, 0.91, 3.35, 0.91),   # vertical, seated
+    "We": (0.4, 100.0, 1.0, 1.0, 0.63, None, None, None, None),     # rotational, seated
+}
+
+
+def iso2631_gain(freq_hz, weighting: str = "Wk") -> np.ndarray:
+    """|H(j 2πf)| of an ISO 2631-1 weighting: band limiting (2nd-order Butterworth high and
+    low pass, Q = 1/√2), the acceleration-velocity transition and the upward step, from the
+    standard's transfer functions."""
+    f1, f2, f3, f4, q4, f5, q5, f6, q6 = ISO_2631_WEIGHTINGS[weighting]
+    s = 2j * np.pi * np.asarray(freq_hz, float)
+    w1, w2, w4 = 2 * np.pi * f1, 2 * np.pi * f2, 2 * np.pi * f4
+    q1 = 1 / np.sqrt(2)
+    h = s * s / (s * s + w1 * s / q1 + w1 * w1)                 # high pass
+    h = h * w2 * w2 / (s * s + w2 * s / q1 + w2 * w2)           # low pass
+    w3 = 2 * np.pi * f3
+    h = h * (1 + s / w3) / (1 + s / (q4 * w4) + (s / w4) ** 2)  # a-v transition
+    if f5 is not None:
+        w5, w6 = 2 * np.pi * f5, 2 * np.pi * f6
+        h = h * ((1 + s / (q5 * w5) + (s / w5) ** 2) / (1 + s / (q6 * w6) + (s / w6) ** 2)
+                 ) * (w5 / w6) ** 2                             # upward step: (f5/f6)² below
+    return np.abs(h)
+
+
+def weighted(signal, rate_hz: float, weighting: str = "Wk") -> np.ndarray:
+    """The signal filtered by an ISO 2631-1 weighting (zero-phase, in the frequency domain;
+    the mean is removed first)."""
+    x = np.asarray(signal, float)
+    x = x - x.mean()
+    spec = np.fft.rfft(x)
+    freq = np.fft.rfftfreq(len(x), 1.0 / rate_hz)
+    return np.fft.irfft(spec * iso2631_gain(freq, weighting), len(x))
+
+
+def weighted_rms(signal, rate_hz: float, weighting: str = "Wk") -> float:
+    """ISO 2631-1 frequency-weighted r.m.s. (m/s² for accelerations, rad/s² for We)."""
+    w = weighted(signal, rate_hz, weighting)
+    return float(np.sqrt(np.mean(w * w))) if len(w) else float("nan")
+
+
+def vdv(signal, rate_hz: float, weighting: str = "Wk") -> float:
+    """The vibration dose value, (∫ a_w⁴ dt)^¼ (m/s^1.75)."""
+    w = weighted(signal, rate_hz, weighting)
+    return float((np.sum(w ** 4) / rate_hz) ** 0.25)
+
+
+def crest_factor(signal, rate_hz: float, weighting: str = "Wk") -> float:
+    """Peak over r.m.s. of the weighted signal (the standard's method is valid below 9)."""
+    w = weighted(signal, rate_hz, weighting)
+    rms = np.sqrt(np.mean(w * w))
+    return float(np.max(np.abs(w)) / rms) if rms > 0 else float("nan")

@@ -14,9 +14,18 @@ and loose gravel slow it) and eats into the acceleration.  A step in the
 ground elevation (a curb) higher than ``MAX_STEP`` under any wheel blocks the
 motion: the base stops against it; a ramp lets it pass.
 
-**Vertical dynamics.**  The body (heave, roll, pitch) rides on four
-spring-dampers whose lower ends follow the ground height at the wheels.  A
-wheel rests on the highest point across its tyre width.  Soft ground adds
+**Running gear** of a rear-wheel-drive powered wheelchair: two drive wheels
+(0.33 m pneumatic tyres) on the axle through base_link and two small front
+castors (0.18 m, solid), no suspension beyond tyres and cushion.  The body
+(heave, roll, pitch about its centre of mass, ahead of the axle) rides on one
+spring-damper per wheel: the frame's heave resonance is 8.0 Hz (VanSickle et
+al., JRRD 2001, measured 8.1 Hz on average).  Each wheel rides its own
+profile: the lowest point of a rigid disc of its radius resting on the ground
+(the envelope of the profile over the wheel's short contact, the highest
+point across its width), so a castor drops between tactile domes that a big
+tyre bridges, and nothing larger than a contact patch is averaged away.  Each
+wheel sinks into soft ground by the sinkage under it, so wheels on softer
+spots sit lower and the chair rolls and pitches as it goes.  Soft ground adds
 damping.
 
 **IMU** at base_link: the specific force Rᵀ(a + g ẑ) and the body rates, with
@@ -44,20 +53,36 @@ MAX_STEP = 0.04          # m: the highest ground step the chair can roll over
 CMD_TIMEOUT_S = 0.5
 MAX_LINEAR = 2.0         # m/s: commands beyond these are refused
 MAX_ANGULAR = 3.0        # rad/s
-TYRE_OFFSETS = (-0.02, 0.0, 0.02)   # m across each tyre: it rests on the highest point
-PATCH_OFFSETS = (-0.0075, 0.0075)   # m along the tyre: its contact patch averages
+ALONG = 9                           # samples of the ground under a wheel, along it
+ACROSS = (-0.35, 0.0, 0.35)         # across it, as fractions of its width
 WALL_HEIGHT = 0.5                   # m: the edge of the world, for the points
 SINK_DISTANCE = 0.3                 # m rolled over soft ground to sink (or rise) fully
 
 
 @dataclass(frozen=True)
+class Wheel:
+    x: float                # contact point in base_link, m
+    y: float
+    radius: float           # m
+    width: float            # m
+    stiffness: float        # N/m: tyre and cushion in series
+    damping: float          # N s/m
+
+
+# heave 8.0 Hz, damping ratio ~0.25 (tyres, cushion and the seated body)
+DRIVE_WHEEL = dict(radius=0.165, width=0.06, stiffness=60000.0, damping=800.0)
+CASTOR = dict(radius=0.09, width=0.04, stiffness=80000.0, damping=600.0)
+
+
+@dataclass(frozen=True)
 class Chassis:
     mass: float = 110.0                  # kg, chair and user
-    inertia_roll: float = 8.0            # kg m^2
+    inertia_roll: float = 8.0            # kg m^2, about the centre of mass
     inertia_pitch: float = 11.0
-    wheels: tuple = ((0.25, 0.28), (0.25, -0.28), (-0.23, 0.28), (-0.23, -0.28))  # x, y, m
-    stiffness: float = 20000.0           # N/m per wheel: ~4 Hz heave
-    damping: float = 400.0               # N s/m per wheel
+    com_x: float = 0.12                  # m: centre of mass ahead of the drive axle
+    wheels: tuple[Wheel, ...] = (
+        Wheel(0.0, 0.28, **DRIVE_WHEEL), Wheel(0.0, -0.28, **DRIVE_WHEEL),
+        Wheel(0.45, 0.22, **CASTOR), Wheel(0.45, -0.22, **CASTOR))
     max_accel: float = 1.0               # m/s^2
     max_yaw_accel: float = 2.0           # rad/s^2
     motor_power: float = 120.0           # W: sets the top speed on soft ground
@@ -65,6 +90,9 @@ class Chassis:
     gyro_noise: float = 0.002            # rad/s
     accel_bias: float = 0.02
     gyro_bias: float = 0.003
+
+    def heave_hz(self) -> float:
+        return math.sqrt(sum(w.stiffness for w in self.wheels) / self.mass) / (2 * math.pi)
 
 
 class SimCore:
@@ -97,21 +125,24 @@ class SimCore:
         self._gyro_bias = self.rng.normal(0, chassis.gyro_bias, 3)
         x, y, yaw = scenario.start
         self.x, self.y, self.yaw = x, y, yaw
-        self._sunk = self.world.sinkage(*self._wheel_points(x, y, yaw, across=(0.0,)))
+        self._wx = np.array([w.x for w in chassis.wheels]) - chassis.com_x   # from the COM
+        self._wy = np.array([w.y for w in chassis.wheels])
+        self._k = np.array([w.stiffness for w in chassis.wheels])
+        self._c = np.array([w.damping for w in chassis.wheels])
+        self._contact = self._contact_samples(chassis)
+        self._sunk = self.world.sinkage(*self._wheel_points(x, y, yaw))
         self.v = self.w = 0.0
         self._a_fwd = 0.0
         contact = self._contact_heights(self.x, self.y, self.yaw)
         self.z = float(contact.mean())           # body height, world
         self.roll = self.pitch = 0.0
         self.vz = self.vroll = self.vpitch = 0.0
-        self.az = 0.0
+        self.az = self.a_pitch = 0.0
         self._road = contact
         self._cmd = (0.0, 0.0)
         self._cmd_time: int | None = None
         self._route = list(scenario.route) * scenario.route_loops
         self._route_i = 0
-        self._wx = np.array([p[0] for p in chassis.wheels])
-        self._wy = np.array([p[1] for p in chassis.wheels])
         self.blocked = False
         self.counters = {"cmd_refused": 0, "cmd_timeouts": 0, "curb_contacts": 0}
         self.trajectory: list[tuple[float, float]] = [(x, y)]
@@ -152,25 +183,38 @@ class SimCore:
 
     # --- the ground under the wheels ----------------------------------------------------------
 
-    def _wheel_points(self, x, y, yaw, across=TYRE_OFFSETS, along=(0.0,)):
-        c, s = math.cos(yaw), math.sin(yaw)
-        px, py = [], []
-        for wx, wy in self.ch.wheels:
+    @staticmethod
+    def _contact_samples(ch: Chassis):
+        """Where each wheel samples the ground (base_link offsets) and how far a rigid disc of
+        its radius sits above the ground there: the disc touches where ground - drop is
+        highest."""
+        bx, by, drop = [], [], []
+        for w in ch.wheels:
+            along = np.linspace(-0.35, 0.35, ALONG) * w.radius
             for a in along:
-                for o in across:
-                    bx, by = wx + a, wy + o
-                    px.append(x + c * bx - s * by)
-                    py.append(y + s * bx + c * by)
-        return np.array(px), np.array(py)
+                for f in ACROSS:
+                    bx.append(w.x + a)
+                    by.append(w.y + f * w.width)
+                    drop.append(w.radius - math.sqrt(w.radius ** 2 - a * a))
+        return np.array(bx), np.array(by), np.array(drop)
+
+    def _to_world(self, bx, by, x, y, yaw):
+        c, s = math.cos(yaw), math.sin(yaw)
+        return x + c * bx - s * by, y + s * bx + c * by
+
+    def _wheel_points(self, x, y, yaw):
+        """The wheels' contact points in the world."""
+        return self._to_world(np.array([w.x for w in self.ch.wheels]),
+                              np.array([w.y for w in self.ch.wheels]), x, y, yaw)
 
     def _contact_heights(self, x, y, yaw) -> np.ndarray:
-        px, py = self._wheel_points(x, y, yaw, along=PATCH_OFFSETS)
-        h = self.world.height(px, py).reshape(4, len(PATCH_OFFSETS), len(TYRE_OFFSETS))
-        return h.max(axis=2).mean(axis=1) - self._sunk
+        bx, by, drop = self._contact
+        h = self.world.height(*self._to_world(bx, by, x, y, yaw)) - drop
+        return h.reshape(len(self.ch.wheels), -1).max(axis=1) - self._sunk
 
     def _sink(self, distance: float) -> None:
         """Each wheel sinks into soft ground (or climbs out) over SINK_DISTANCE of rolling."""
-        target = self.world.sinkage(*self._wheel_points(self.x, self.y, self.yaw, across=(0.0,)))
+        target = self.world.sinkage(*self._wheel_points(self.x, self.y, self.yaw))
         self._sunk += (target - self._sunk) * min(1.0, distance / SINK_DISTANCE)
 
     def _steps_ahead(self, x, y, yaw) -> bool:
@@ -234,14 +278,15 @@ class SimCore:
         road = self._contact_heights(self.x, self.y, self.yaw)
         road_rate = (road - self._road) / dt
         self._road = road
-        damping = ch.damping * self.world.terrain_at(self.x, self.y).damping_scale
+        damping = self._c * self.world.terrain_at(self.x, self.y).damping_scale
         wx, wy = self._wx, self._wy
         corner = self.z - wx * self.pitch + wy * self.roll
         corner_rate = self.vz - wx * self.vpitch + wy * self.vroll
-        force = ch.stiffness * (road - corner) + damping * (road_rate - corner_rate)
+        force = self._k * (road - corner) + damping * (road_rate - corner_rate)
         self.az = float(force.sum() / ch.mass)
         a_roll = float((force * wy).sum() / ch.inertia_roll)
         a_pitch = float(-(force * wx).sum() / ch.inertia_pitch)
+        self.a_pitch = a_pitch
         self.vz += self.az * dt
         self.vroll += a_roll * dt
         self.vpitch += a_pitch * dt
@@ -278,7 +323,7 @@ class SimCore:
         r = self.rotation()
         a_world = np.array([self._a_fwd * math.cos(self.yaw) - self.v * self.w * math.sin(self.yaw),
                             self._a_fwd * math.sin(self.yaw) + self.v * self.w * math.cos(self.yaw),
-                            self.az + G])
+                            self.az + self.ch.com_x * self.a_pitch + G])   # at base_link
         f = r.T @ a_world + self._accel_bias + self.rng.normal(0, self.ch.accel_noise, 3)
         # body rates of small roll/pitch with a yaw rate on top
         gyro = np.array([self.vroll, self.vpitch, self.w]) + self._gyro_bias \
@@ -312,7 +357,8 @@ class SimCore:
         wx, wy = self.x + c * bx - s * by, self.y + s * bx + c * by
         inside = (wx > 0) & (wy > 0) & (wx < self.world.size_x) & (wy < self.world.size_y)
         wz = np.full(wx.shape, WALL_HEIGHT)      # the world ends at a wall, as a lidar sees it
-        wz[inside] = self.world.height(wx[inside], wy[inside])
+        wz[inside] = self.world.height(wx[inside], wy[inside]) \
+            + self.world.canopy(wx[inside], wy[inside], self.rng)     # vegetation tops
         wz += self.rng.normal(0, 0.005, wz.shape)
         world = np.column_stack([wx, wy, wz])
         base = (world - [self.x, self.y, self.z]) @ self.rotation()

@@ -6,12 +6,19 @@ something real to find and variation inside a class is honest:
 - **gravel** ``stone_size`` (m): the photo is tiled so ~20 stones span a tile
   (bigger stones look bigger), and the surface roughness grows with the
   stone size squared; loose stones add rolling resistance and sinkage.
-- **grass** ``grass_height`` (m): taller grass is tiled coarser, darker and more
-  contrasted, sinks more and resists rolling more.
+- **grass** ``grass_height`` (m): a lawn is soft ground on uneven soil.  The soil
+  under it has the long-wavelength roughness of ISO 8608 class C–D (a measured
+  agricultural field: Gd(n0) ≈ 645e-6 m³), more the longer the grass is let
+  grow; a wheel sinks in by an amount that differs from spot to spot (soft
+  spots, so the chair rolls and pitches as it sinks) and rolling resistance is
+  several times asphalt's (Koontz et al., JRRD 2005).  Taller grass is tiled
+  coarser, darker and more contrasted.  A lidar sees the vegetation: its points
+  return from the canopy (the more, the taller it grows) or from the soil.
 - **pavers** ``wear`` (0 new .. 1 worn): worn pavers have faded colour and
   contrast, deeper joints and more uneven stones.
-- **tactile** truncated domes (``dome_spacing``, ``dome_height``), drawn where
-  they stand.
+- **tactile** truncated domes as built to ADA 2010 §705.1: height 5.1 mm, base
+  diameter ``dome_base`` (23–36 mm), top 60 % of the base, centre spacing
+  ``dome_spacing`` (41–61 mm); drawn where they stand.
 - **asphalt**, **curb**, **ramp**: smooth; curbs and ramps carry an
   ``elevation`` (a ramp rises linearly to ``elevation_to`` along ``ramp_axis``).
 
@@ -38,6 +45,10 @@ ISO_8608 = {"A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6, "E": 4096e-6}  # 
 N0 = 0.1
 TILE = 512          # height tile, samples
 TILE_RES = 0.01     # m per height sample
+SOFT_RES = 0.02     # m per sample of the soft-spot field (a 10 m tile)
+SOFT_SPREAD = 0.6   # the sinkage varies by this fraction (1 std) from spot to spot
+DOME_TOP = 0.6      # a dome's flat top over its base (ADA: 50-65 %)
+CANOPY_FULL = 0.3   # m: vegetation this tall returns every lidar beam from its canopy
 
 
 class TerrainParams(Section):
@@ -53,8 +64,9 @@ class TerrainParams(Section):
     stone_size: float = Field(default=0.02, gt=0.003, le=0.1)
     grass_height: float = Field(default=0.06, gt=0, le=0.4)
     wear: float = Field(default=0.2, ge=0, le=1)
-    dome_spacing: float = Field(default=0.06, gt=0.02, le=0.2)
-    dome_height: float = Field(default=0.005, gt=0, le=0.02)
+    dome_spacing: float = Field(default=0.05, gt=0.02, le=0.2, description="m, centres")
+    dome_height: float = Field(default=0.0051, gt=0, le=0.02, description="m")
+    dome_base: float = Field(default=0.03, gt=0.005, le=0.1, description="m, diameter")
     sinkage: float | None = Field(default=None, ge=0, le=0.1, description="m")
     rolling_resistance: float | None = Field(default=None, ge=0, le=0.5)
     damping_scale: float | None = Field(default=None, gt=0, le=10)
@@ -81,6 +93,9 @@ class Terrain:
         self.tint = np.array(p.tint or d["tint"], dtype=np.float32)
         self.contrast = d["contrast"] if p.contrast is None else p.contrast
         self.tile = random_surface(rng, self.gd_n0, self.waviness).astype(np.float32)
+        # soft spots: a smooth field of unit spread that scales the sinkage from place to place
+        soft = random_surface(rng, 1.0, 3.0)
+        self._soft = (soft / soft.std()).astype(np.float32)
         self._texture = self._make_texture(rng)
 
     # --- feel -----------------------------------------------------------------------------
@@ -95,12 +110,32 @@ class Terrain:
             dx = np.mod(x, s) - s / 2
             dy = np.mod(y, s) - s / 2
             r = np.hypot(dx, dy)
-            base = 0.21 * s       # dome base radius: 25 mm domes at 60 mm spacing
-            top = 0.13 * s        # the flat top
+            base = min(self.p.dome_base, 0.95 * s) / 2     # dome base radius
+            top = DOME_TOP * base                           # the flat top
             h = h + self.p.dome_height * np.clip((base - r) / (base - top), 0.0, 1.0)
         elif self.kind == "pavers":
             h = h + self._paver_profile(x, y)
         return h
+
+    def sinkage_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """How deep a wheel sinks here: the class's sinkage scaled by the soft-spot field."""
+        if self.sinkage <= 0:
+            return np.zeros(np.shape(x))
+        soft = _bilinear_wrap(self._soft, x / SOFT_RES, y / SOFT_RES)
+        return self.sinkage * np.clip(1.0 + SOFT_SPREAD * soft, 0.2, 2.5)
+
+    def canopy(self, x: np.ndarray, rng) -> np.ndarray:
+        """Height above the soil of lidar returns on this ground (0 where it is bare): a
+        return hits the canopy near the top with probability rising with the height, else
+        it goes through to near the soil."""
+        if self.kind != "grass":
+            return np.zeros(np.shape(x))
+        h = self.p.grass_height
+        n = np.size(x)
+        top = rng.random(n) < min(1.0, h / CANOPY_FULL)
+        depth = np.where(top, np.clip(rng.normal(0.8, 0.12, n), 0, 1),
+                         np.clip(rng.normal(0.15, 0.1, n), 0, 1))
+        return h * depth
 
     def _paver_profile(self, x, y):
         """Running-bond pavers 0.073 x 0.25 m: joints and per-stone unevenness, deeper when worn."""
@@ -111,7 +146,7 @@ class Terrain:
         in_joint = (np.mod(x, w) < joint) | (np.mod(shifted, length) < joint)
         depth = 0.002 + 0.006 * self.p.wear
         stone = _hash01(col, row) - 0.5
-        uneven = (0.0008 + 0.004 * self.p.wear) * stone
+        uneven = (0.0008 + 0.003 * self.p.wear) * stone
         return np.where(in_joint, -depth, uneven)
 
     # --- look -----------------------------------------------------------------------------
@@ -129,8 +164,9 @@ class Terrain:
         if kind == "tactile":
             yy, xx = np.mgrid[0:n, 0:n] / n * 8.0          # 8 domes per tile
             r = np.hypot(np.mod(xx, 1) - 0.5, np.mod(yy, 1) - 0.5)
-            dome = np.clip((0.21 - r) / 0.08, 0, 1)
-            shade = 0.45 + 0.3 * dome - 0.12 * ((r > 0.17) & (r < 0.23))   # lit top, dark rim
+            base = min(self.p.dome_base, 0.95 * self.p.dome_spacing) / 2 / self.p.dome_spacing
+            dome = np.clip((base - r) / (base * (1 - DOME_TOP)), 0, 1)
+            shade = 0.45 + 0.3 * dome - 0.12 * ((r > 0.8 * base) & (r < 1.1 * base))  # dark rim
             return (shade + rng.normal(0, 0.03, (n, n))).astype(np.float32)
         # asphalt, curb (concrete), ramp: band-limited noise, asphalt with bright aggregate
         noise = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 1.2)
@@ -155,13 +191,14 @@ def _defaults(p: TerrainParams) -> dict:
     k = p.terrain
     if k == "gravel":
         s = p.stone_size / 0.02
-        return dict(gd_n0=400e-6 * s * s, waviness=1.3, sinkage=0.004 * s,
+        return dict(gd_n0=60e-6 * s * s, waviness=1.3, sinkage=0.004 * s,
                     rolling_resistance=0.03 + 0.02 * s, damping_scale=1.0,
                     texture_scale=22 * p.stone_size, tint=(150, 143, 130), contrast=1.0)
     if k == "grass":
         h = p.grass_height
-        return dict(gd_n0=64e-6, waviness=2.0, sinkage=0.25 * h,
-                    rolling_resistance=0.04 + 0.8 * h, damping_scale=1.0 + 10 * h,
+        # unmown ground is rougher and clumpier (tussocks): more short-wavelength relief
+        return dict(gd_n0=150e-6 + 2000e-6 * h, waviness=2.0 - 2.0 * h, sinkage=0.25 * h,
+                    rolling_resistance=0.04 + 0.8 * h, damping_scale=1.0 + 4 * h,
                     texture_scale=0.35 + 3.0 * h,
                     tint=(max(40, 95 - 200 * h), max(70, 150 - 250 * h), max(20, 55 - 150 * h)),
                     contrast=0.8 + 2.0 * h)

@@ -28,7 +28,6 @@ class World:
             cv2.fillPoly(self.region_map, [np.round(poly).astype(np.int32)], int(i))
         self._bounds = [self._region_bounds(i) for i in range(len(params))]
         self._flat_elevation = np.array([t.p.elevation for t in self.terrains])
-        self._sinkage = np.array([t.sinkage for t in self.terrains])
         self._ramps = [i for i, t in enumerate(self.terrains) if t.p.elevation_to is not None]
         self.has_steps = bool(self._ramps) or bool(np.any(self._flat_elevation != 0))
         self.albedo = self._render_albedo()
@@ -88,7 +87,20 @@ class World:
 
     def sinkage(self, x, y) -> np.ndarray:
         """How deep a wheel sinks at world points once it has rolled in (soft ground)."""
-        return self._sinkage[self.region_at(x, y)]
+        return self._per_terrain(x, y, lambda t, xs, ys: t.sinkage_at(xs, ys))
+
+    def canopy(self, x, y, rng) -> np.ndarray:
+        """Height above the ground of lidar returns at world points (vegetation)."""
+        return self._per_terrain(x, y, lambda t, xs, ys: t.canopy(xs, rng))
+
+    def _per_terrain(self, x, y, fn) -> np.ndarray:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        idx = self.region_at(x, y)
+        out = np.zeros(x.shape)
+        for i in np.unique(idx):
+            mask = idx == i
+            out[mask] = fn(self.terrains[i], x[mask], y[mask])
+        return out
 
     def terrain_at(self, x: float, y: float) -> Terrain:
         return self.terrains[self.region_index(x, y)]

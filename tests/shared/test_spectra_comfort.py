@@ -114,3 +114,25 @@ def test_jerk_of_a_noisy_imu_stays_bounded():
     naive_jerk = np.abs(np.diff(az)).max() * RATE      # what finite differences would give
     assert naive_jerk > 10
     assert got["z"] < 0.5 and got["roll"] < 0.5
+
+
+@pytest.mark.parametrize("freq, table", [(0.5, 0.418), (1.0, 0.482), (2.0, 0.531), (4.0, 0.967),
+                                         (8.0, 1.036), (16.0, 0.768)])
+def test_wk_weighting_matches_the_standards_table(freq, table):
+    from shared.comfort import iso2631_gain
+
+    assert iso2631_gain(freq, "Wk") == pytest.approx(table, rel=0.02)
+
+
+def test_weighted_rms_of_a_sine_is_its_rms_times_the_gain():
+    from shared.comfort import crest_factor, iso2631_gain, vdv, weighted_rms
+
+    rate, f, amp = 200.0, 4.0, 1.5
+    t = np.arange(0, 20, 1 / rate)
+    x = amp * np.sin(2 * np.pi * f * t)
+    rms = weighted_rms(x, rate)
+    assert rms == pytest.approx(amp / np.sqrt(2) * iso2631_gain(f), rel=1e-3)
+    assert crest_factor(x, rate) == pytest.approx(np.sqrt(2), rel=1e-2)
+    # VDV of a steady sine: (3/8 · A_w⁴ · T)^¼ with A_w its weighted peak
+    peak = amp * iso2631_gain(f)
+    assert vdv(x, rate) == pytest.approx((3 / 8 * peak ** 4 * 20) ** 0.25, rel=1e-2)
