@@ -3,6 +3,7 @@
     rca sim --scenario scene1_curb_ramp [--speed 2] [--seed 1] [--jpeg 90]
     rca sim --scenario collect --snapshot out/      # PNGs of a camera frame and the map
     rca sim --scenario collect --record sessions/collect.mcap --jpeg 90   # offline, no bus
+    rca sim --calibrate [--out DIR]           # how each class of ground feels (no bus)
 """
 
 from __future__ import annotations
@@ -28,7 +29,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="FILE",
                         help="drive the scenario's route in lock-step with the estimator and "
                              "write every key to this MCAP file, as fast as possible (no bus)")
+    parser.add_argument("--calibrate", action="store_true",
+                        help="drive each class of ground on a straight strip at 0.5 and 1 m/s "
+                             "and print how it feels (ISO 2631-1 Wk RMS, rates, frequency)")
+    parser.add_argument("--out", metavar="DIR", help="--calibrate: also write terrain_feel.md "
+                        "and terrain_feel.json here")
     add_bus_arguments(parser)
+
+
+def calibrate(cfg, out: str | None) -> int:
+    import json
+    from pathlib import Path
+
+    from services.sim.calibrate import as_json, calibrate, table
+
+    feels = calibrate(cfg)
+    lines = table(feels)
+    print("\n".join(lines))
+    if out:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "terrain_feel.md").write_text("\n".join(lines) + "\n")
+        (folder / "terrain_feel.json").write_text(json.dumps(as_json(feels), indent=1))
+        print(f"{folder / 'terrain_feel.md'}, {folder / 'terrain_feel.json'}")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     from shared.service import tool_config
 
     cfg = tool_config(args, "rca sim")
+    if args.calibrate:
+        return calibrate(cfg, args.out)
     try:
         scene = scenarios.load(args.scenario)
     except (ConfigError, ValueError) as exc:
