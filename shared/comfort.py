@@ -160,7 +160,7 @@ def iso2631_gain(freq_hz, weighting: str = "Wk") -> np.ndarray:
     h = h * w2 * w2 / (s * s + w2 * s / q1 + w2 * w2)           # low pass
     w3 = 2 * np.pi * f3
     h = h * (1 + s / w3) / (1 + s / (q4 * w4) + (s / w4) ** 2)  # a-v transition
-    if f5 is not None:
+    if f5 is not None and f6 is not None and q5 is not None and q6 is not None:
         w5, w6 = 2 * np.pi * f5, 2 * np.pi * f6
         h = h * ((1 + s / (q5 * w5) + (s / w5) ** 2) / (1 + s / (q6 * w6) + (s / w6) ** 2)
                  ) * (w5 / w6) ** 2                             # upward step: (f5/f6)² below

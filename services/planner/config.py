@@ -38,3 +38,20 @@ class PlannerSettings(Section):
         "comfort_weight is scaled by this during a stall, until progress resumes"))
     final_approach: float = Field(default=1.0, ge=0, description=(
         "m: this close to a goal point, head straight at it when the way is free"))
+    cost_smoothing: float = Field(default=0.5, gt=0, le=1, description=(
+        "weight of a new costmap over what the memory holds for a cell (1: overwrite)"))
+    switch_margin: float = Field(default=0.2, ge=0, description=(
+        "comfort score by which another path must beat the one chosen last cycle, or the "
+        "route (hysteresis)"))
+    route_size: float = Field(default=40.0, gt=4, description="m, square: the route memory")
+    route_resolution: float = Field(default=0.2, gt=0, description="m per route cell")
+    route_rate_hz: float = Field(default=2.0, gt=0, description="route searches, sensor time")
+    route_comfort_weight: float = Field(default=4.0, ge=0, description=(
+        "edge cost = length x (1 + this x comfort cost)"))
+    route_unknown_cost: float = Field(default=0.2, ge=0, le=1, description=(
+        "comfort cost of a cell never seen: optimistic, so the route explores"))
+    route_cost_decay: float = Field(default=120.0, gt=0, description="s a cost is remembered")
+    route_obstacle_decay: float = Field(default=600.0, gt=0, description=(
+        "s an obstacle is remembered: long, so a dead end stays known while backing out"))
+    carrot_distance: float = Field(default=2.5, gt=0, description=(
+        "m along the route: the point the local planner steers toward"))

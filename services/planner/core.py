@@ -11,17 +11,27 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
 - **Obstacles from geometry, whatever the backend.**  Points more than
   ``obstacle_height`` above the ground, or a step higher than ``max_step``
   within 0.2 m (a curb the chair cannot climb), block a cell.
+- **Route** (after CMU's far planner, ``services/planner/route.py``): twice a
+  second of sensor time, the cheapest way to a goal point over a coarse 40 m
+  memory of costs and obstacles that outlasts the local one; the local planner
+  steers toward a carrot ``carrot_distance`` along it, so it leaves a dead end
+  it has seen and takes a detour it cannot see the end of.
 - **Trajectory library** (after CMU's localPlanner / path_generator): arcs of 5
-  curvatures leaving at 25 headings from -90 to +90 degrees.  A path is scored
-  on its swept footprint (width + margins): the mean comfort cost
-  (``unknown_cost`` where unknown) and the turn toward the goal; a path that
-  crosses an obstacle is out.  With nothing free the path scale shrinks, then
-  the range; with still nothing free the chair stops and says so.
+  curvatures leaving at 25 headings from -90 to +90 degrees, and the route's
+  next metres as one more candidate.  A path is scored on its swept footprint
+  (width + margins): the mean comfort cost (``unknown_cost`` where unknown) and
+  the turn toward the carrot; a path that crosses an obstacle is out.  The
+  route is followed, and the path chosen last cycle kept, unless another path
+  is better by ``switch_margin`` (no weaving between near-equal paths).  Costs
+  are smoothed in time as they are fused (``cost_smoothing``).  With nothing
+  free the path scale shrinks, then the range; with still nothing free the
+  chair stops and says so.
 - **Commands.**  Pure pursuit on the chosen path; slower on costlier ground;
   linear and angular acceleration and jerk limits; a stop at the goal.
 - **Safety.**  It stops, naming the reason, when the costmap is older than
   ``costmap_timeout`` or the state older than ``state_timeout``, with no goal,
-  or under an engaged estop; it resumes by itself.
+  or under an engaged estop; it resumes by itself.  Every stop has its reason in
+  ``planner/status`` and a counter ``stops <reason>`` (cycles) in the stats.
 """
 
 from __future__ import annotations
@@ -31,71 +41,15 @@ import math
 import numpy as np
 
 from services.planner.config import PlannerSettings
+from services.planner.grid import RollingGrid
+from services.planner.route import Route, RouteMemory
 from shared import geometry
 from shared import messages as m
 from shared.config import VehicleConfig
 from shared.wiring import Input
 
+KEEP_TURN = math.radians(3)   # a kept path may point this much worse than the best
 SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
-
-
-class RollingGrid:
-    """Cells around the chair in the odometry frame: a value and when it was seen."""
-
-    def __init__(self, size: float, resolution: float):
-        self.res = resolution
-        self.n = int(round(size / resolution))
-        self.value = np.full((self.n, self.n), np.nan, np.float32)
-        self.seen = np.zeros((self.n, self.n), np.int64)
-        self.ox = self.oy = math.nan   # odom coordinates of cell (0, 0)'s corner (nan: none yet)
-
-    def recentre(self, x: float, y: float) -> None:
-        half = self.n * self.res / 2
-        if math.isnan(self.ox):
-            self.ox, self.oy = x - half, y - half
-            return
-        cx, cy = self.ox + half, self.oy + half
-        if abs(x - cx) < half / 4 and abs(y - cy) < half / 4:
-            return
-        dc = int(round((x - cx) / self.res))
-        dr = int(round((y - cy) / self.res))
-        self.value = _shift(self.value, dr, dc, np.nan)
-        self.seen = _shift(self.seen, dr, dc, 0)
-        self.ox += dc * self.res
-        self.oy += dr * self.res
-
-    def cells(self, x, y):
-        c = np.floor((np.asarray(x) - self.ox) / self.res).astype(np.int64)
-        r = np.floor((np.asarray(y) - self.oy) / self.res).astype(np.int64)
-        inside = (c >= 0) & (c < self.n) & (r >= 0) & (r < self.n)
-        return r, c, inside
-
-    def write(self, x, y, values, stamp: int) -> None:
-        r, c, inside = self.cells(x, y)
-        self.value[r[inside], c[inside]] = values[inside]
-        self.seen[r[inside], c[inside]] = stamp
-
-    def read(self, x, y, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
-        if math.isnan(self.ox):
-            return np.full(np.shape(x), default, np.float32)
-        r, c, inside = self.cells(x, y)
-        rr, cc = np.clip(r, 0, self.n - 1), np.clip(c, 0, self.n - 1)
-        v = self.value[rr, cc]
-        fresh = inside & (now - self.seen[rr, cc] <= decay_ns) & np.isfinite(v)
-        return np.where(fresh, v, default)
-
-
-def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
-    out = np.full_like(a, fill)
-    n = a.shape[0]
-    if abs(dr) >= n or abs(dc) >= n:
-        return out
-    src_r = slice(max(dr, 0), n + min(dr, 0))
-    dst_r = slice(max(-dr, 0), n + min(-dr, 0))
-    src_c = slice(max(dc, 0), n + min(dc, 0))
-    dst_c = slice(max(-dc, 0), n + min(-dc, 0))
-    out[dst_r, dst_c] = a[src_r, src_c]
-    return out
 
 
 def make_library(length: float, spacing: float = 0.1):
@@ -171,10 +125,15 @@ class PlannerCore:
         self.last_costmap: int | None = None
         self._next_cycle: int | None = None
         self._best: tuple[float, int | None] = (math.inf, None)
+        self._progress_scale = 1.0
         self.v = Smoother(s.max_accel, s.max_jerk)
         self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
+        self.route_memory = RouteMemory(s.route_size, s.route_resolution)
+        self.route: Route | None = None
+        self._next_route: int | None = None
+        self._last_end: tuple[float, float] | None = None   # odom end of last cycle's path
         self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0,
-                         "stalled_cycles": 0}
+                         "stalled_cycles": 0, "routes": 0, "no_route": 0}
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -193,6 +152,7 @@ class PlannerCore:
                                                update={"frame_id": "odom"})})
         self.goal = goal
         self._best = (math.inf, None)        # closest to this goal so far, and when
+        self.route, self._next_route, self._last_end = None, None, None
 
     def on_estop(self, msg: m.EStop) -> None:
         self.estop = msg.engaged
@@ -223,8 +183,14 @@ class PlannerCore:
         bx = cm.origin_x + (cols + 0.5) * cm.resolution
         by = cm.origin_y + (rows + 0.5) * cm.resolution
         wx, wy = _to_odom(pose, bx, by)
+        values = cost[rows, cols]
         self.cost.recentre(pose[0], pose[1])
-        self.cost.write(wx, wy, cost[rows, cols], cm.header.stamp)
+        old = self.cost.read(wx, wy, cm.header.stamp, int(self.s.decay_time * 1e9))
+        a = self.s.cost_smoothing
+        values = np.where(np.isfinite(old), old + a * (values - old), values).astype(np.float32)
+        self.cost.write(wx, wy, values, cm.header.stamp)
+        self.route_memory.recentre(pose[0], pose[1])
+        self.route_memory.add_costs(wx, wy, values, cm.header.stamp)
         self.last_costmap = cm.header.stamp
         if self.state is not None and cm.header.stamp - self.state.header.stamp > \
                 self.s.state_timeout * 1e9:
@@ -273,11 +239,14 @@ class PlannerCore:
         wx, wy = _to_odom(pose, bx, by)
         self.obstacle.recentre(pose[0], pose[1])
         self.obstacle.write(wx, wy, blocked[rows, cols].astype(np.float32), pc.header.stamp)
+        self.route_memory.recentre(pose[0], pose[1])
+        self.route_memory.add_obstacles(wx, wy, blocked[rows, cols], pc.header.stamp)
 
     def on_state(self, st: m.VehicleState) -> list[m.Message]:
         self.state = st
         self.cost.recentre(st.position.x, st.position.y)
         self.obstacle.recentre(st.position.x, st.position.y)
+        self.route_memory.recentre(st.position.x, st.position.y)
         self._states.append(st)
         if len(self._states) > 400:
             del self._states[:200]
@@ -295,7 +264,11 @@ class PlannerCore:
 
     def _stop(self, stamp: int, reason: str, state: str = "stopped", dt: float = 0.05,
               urgent: bool = True):
-        """Slow to a stop: briskly (``stop_accel``) for safety, smoothly otherwise."""
+        """Slow to a stop: briskly (``stop_accel``) for safety, smoothly otherwise; counted
+        per reason."""
+        if state == "stopped":
+            key = f"stops {reason}"
+            self.counters[key] = self.counters.get(key, 0) + 1
         v = self.v.step(0.0, dt, *((self.s.stop_accel, self.s.stop_jerk) if urgent else ()))
         w = self.w.step(0.0, dt)
         return [self._cmd(stamp, v, w), self._status(stamp, state, reason)]
@@ -318,6 +291,10 @@ class PlannerCore:
             if distance < goal.tolerance:
                 return self._stop(stamp, "goal reached", "goal_reached", dt, urgent=False)
             goal_dir = math.atan2(dy, dx) - yaw
+            route = self._route(stamp, x, y, (goal.point.x, goal.point.y))
+            if route is not None and distance > s.final_approach:
+                cx, cy = route.carrot(x, y, s.carrot_distance)
+                goal_dir = math.atan2(cy - y, cx - x) - yaw
         else:
             distance = None
             goal_dir = (goal.heading or 0.0) - yaw     # a goal has a point or a heading
@@ -326,6 +303,7 @@ class PlannerCore:
         choice = self._choose(x, y, yaw, stamp, goal_dir, distance, comfort)
         if choice is None:
             self.counters["blocked"] += 1
+            self._last_end = None
             msgs = self._stop(stamp, "every path is blocked", dt=dt)
             return msgs[:1] + [self._status(stamp, "stopped", "every path is blocked", distance)]
         path, mean_cost, free = choice
@@ -343,6 +321,21 @@ class PlannerCore:
                        cost=float(mean_cost)),
                 self._status(stamp, "driving", "", distance, free)]
 
+    def _route(self, stamp: int, x: float, y: float, goal: tuple[float, float]) -> Route | None:
+        """The route to a goal point, searched again every 1/``route_rate_hz`` of sensor
+        time (the last one in between)."""
+        s = self.s
+        if self._next_route is not None and stamp < self._next_route:
+            return self.route
+        self._next_route = stamp + int(1e9 / s.route_rate_hz)
+        self.route = self.route_memory.plan(
+            (x, y), goal, stamp, comfort_weight=s.route_comfort_weight * self._progress_scale,
+            unknown_cost=s.route_unknown_cost, clearance=s.vehicle_width / 2 + s.margin,
+            cost_decay_ns=int(s.route_cost_decay * 1e9),
+            obstacle_decay_ns=int(s.route_obstacle_decay * 1e9))
+        self.counters["routes" if self.route is not None else "no_route"] += 1
+        return self.route
+
     def _progress(self, stamp: int, distance: float | None) -> float:
         """1, or ``stall_comfort_scale`` while the chair has not come ``stall_distance``
         closer to a goal point for ``stall_time`` of sensor time: comfort must not keep it
@@ -352,13 +345,16 @@ class PlannerCore:
         best, since = self._best
         if since is None or distance < best - self.s.stall_distance:
             self._best = (distance, stamp)
-            return 1.0
-        if stamp - since > self.s.stall_time * 1e9:
+            self._progress_scale = 1.0
+        elif stamp - since > self.s.stall_time * 1e9:
             self.counters["stalled_cycles"] += 1
-            return self.s.stall_comfort_scale
-        return 1.0
+            self._progress_scale = self.s.stall_comfort_scale
+        else:
+            self._progress_scale = 1.0
+        return self._progress_scale
 
     def _choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight):
+        """The path to follow: (base-frame points, mean cost, free paths), or None."""
         s = self.s
         decay = int(s.decay_time * 1e9)
         for scale, rng in SCALES:
@@ -381,8 +377,50 @@ class PlannerCore:
             score = comfort_weight * cost + s.dir_weight * turn
             score[~free] = np.inf
             best = int(np.argmin(score))
+            route = self._route_candidate(x, y, yaw, stamp, scale * rng * s.path_length)
+            if route is not None:
+                line, route_cost = route
+                if comfort_weight * route_cost <= score[best] + s.switch_margin:
+                    self._last_end = None
+                    return line, route_cost, int(free.sum()) + 1
+            ex, ey = _to_odom((x, y, yaw), end[:, 0], end[:, 1])
+            if self._last_end is not None:                # keep the line it is on: the path
+                near = np.hypot(ex - self._last_end[0], ey - self._last_end[1])   # ending
+                near[~free] = np.inf                      # where the last one did
+                keep = int(np.argmin(near))
+                if near[keep] < 0.3 and turn[keep] <= turn[best] + KEEP_TURN and \
+                        comfort_weight * (cost[keep] - cost[best]) <= s.switch_margin:
+                    best = keep                           # cost noise does not make it weave
+            self._last_end = (float(ex[best]), float(ey[best]))
             return pts[best], float(cost[best]), int(free.sum())
         return None
+
+    def _route_candidate(self, x, y, yaw, stamp, length: float):
+        """The route's next ``length`` metres in base_link with their mean cost, when its
+        swept footprint is free."""
+        if self.route is None:
+            return None
+        ahead = self.route.ahead(x, y, length)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        dx, dy = ahead[:, 0] - x, ahead[:, 1] - y
+        line = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
+        if len(line) < 3 or np.hypot(*line[0]) > 0.5:      # the route starts elsewhere
+            return None
+        foot = self._sweep(line)
+        fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
+        fx, fy = fx.astype(np.float32), fy.astype(np.float32)
+        decay = int(self.s.decay_time * 1e9)
+        if (self.obstacle.read(fx, fy, stamp, decay, default=0.0) > 0.5).any():
+            return None
+        cost = float(self.cost.read(fx, fy, stamp, decay, default=self.s.unknown_cost).mean())
+        return line, cost
+
+    def _sweep(self, line: np.ndarray) -> np.ndarray:
+        """The swept footprint of a base-frame polyline: points x lateral x 2."""
+        d = np.gradient(line, axis=0)
+        nrm = np.stack([-d[:, 1], d[:, 0]], axis=-1)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
+        return line[:, None, :] + nrm[:, None, :] * self._lateral[None, :, None]
 
     def _approach(self, x, y, yaw, stamp, dx, dy) -> np.ndarray | None:
         """The last metre: straight at the goal (base frame points) when that line is free.
@@ -392,9 +430,7 @@ class PlannerCore:
         n = max(2, int(math.ceil(math.hypot(bx, by) / 0.1)) + 1)
         t = np.linspace(0.0, 1.0, n)
         line = np.column_stack([bx * t, by * t])
-        d = np.array([bx, by]) / max(math.hypot(bx, by), 1e-9)
-        side = np.array([-d[1], d[0]])
-        foot = line[:, None, :] + side[None, None, :] * self._lateral[None, :, None]
+        foot = self._sweep(line)
         fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
         blocked = self.obstacle.read(fx.astype(np.float32), fy.astype(np.float32), stamp,
                                      int(self.s.decay_time * 1e9), default=0.0) > 0.5

@@ -33,6 +33,8 @@ class StackMonitor:
     trajectory: list = field(default_factory=list)
     curb: bool = False
     now: int = 0                       # newest sensor stamp seen, ns
+    stops: list = field(default_factory=list)   # [reason, start s, duration s] per stop
+    _stopped_since: int | None = None
 
     def on(self, name: str, msg) -> None:
         stamp = msg.header.stamp
@@ -52,7 +54,20 @@ class StackMonitor:
             self.curb |= msg.blocked
             self.trajectory.append((msg.pose.position.x, msg.pose.position.y))
         elif isinstance(msg, m.PlannerStatus):
+            self._stop_episode(msg)
             self.status = msg
+
+    def _stop_episode(self, st: m.PlannerStatus) -> None:
+        """A stop lasts from its first ``stopped`` status to the next status that is not
+        (or that stops for another reason)."""
+        stamp = st.header.stamp
+        if self._stopped_since is not None:
+            self.stops[-1][2] = (stamp - self._stopped_since) * 1e-9
+            if st.state != "stopped" or st.reason != self.stops[-1][0]:
+                self._stopped_since = None
+        if st.state == "stopped" and self._stopped_since is None:
+            self._stopped_since = stamp
+            self.stops.append([st.reason, stamp * 1e-9, 0.0])
 
     def up(self, service: str, alive: set[str] | None = None) -> bool:
         if alive is not None:
@@ -96,4 +111,10 @@ class StackMonitor:
             s = self.comfort.session
             out.append(f"ride comfort, session PMI: z {s.z:.2f}  roll {s.roll:.2f}  "
                        f"pitch {s.pitch:.2f}  yaw {s.yaw:.2f}")
+        if self.stops:
+            by: dict[str, list[float]] = {}
+            for reason, _, seconds in self.stops:
+                by.setdefault(reason or "?", []).append(seconds)
+            out.append("stops: " + "; ".join(f"{r} {len(d)}x {sum(d):.2f} s"
+                                             for r, d in by.items()))
         return out

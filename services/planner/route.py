@@ -1,0 +1,159 @@
+"""The route: a minimum-cost way from the chair to the goal over what the chair has seen.
+
+After CMU's far planner beside its local planner.  A coarse memory (40 x 40 m at
+0.2 m by default) keeps the comfort costs of every costmap and the obstacles of
+every point cloud far longer than the local planner's 16 m grid: costs for
+``route_cost_decay``, obstacles for ``route_obstacle_decay`` (longer, so a dead
+end stays known while the chair backs out of it).  The search is
+scikit-image's ``MCP_Geometric`` (Dijkstra on the 8-connected grid): an edge
+costs its length x (1 + w · comfort cost); a cell within the chair's half width
+of an obstacle (or a step it cannot climb) is impassable; a cell never seen
+costs the optimistic ``route_unknown_cost``.  Its grid staircase is pulled straight where
+that costs no more, and it is handed to the local planner, which steers toward a carrot a few metres along it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from skimage.graph import MCP_Geometric
+
+from services.planner.grid import RollingGrid
+
+
+@dataclass
+class Route:
+    points: np.ndarray        # (n, 2) odom, from the chair to the goal, every ~0.1 m
+    cost: float               # the search's cumulative cost
+    stamp: int
+
+    def carrot(self, x: float, y: float, ahead: float) -> np.ndarray:
+        """The route point ``ahead`` metres (along the route) past the one nearest the
+        chair."""
+        d = np.hypot(self.points[:, 0] - x, self.points[:, 1] - y)
+        i = int(np.argmin(d))
+        seg = np.hypot(*np.diff(self.points[i:], axis=0).T)
+        along = np.concatenate([[0.0], np.cumsum(seg)])
+        j = i + int(np.searchsorted(along, ahead))
+        return self.points[min(j, len(self.points) - 1)]
+
+    def ahead(self, x: float, y: float, length: float) -> np.ndarray:
+        """The route from the point nearest the chair, ``length`` metres of it."""
+        d = np.hypot(self.points[:, 0] - x, self.points[:, 1] - y)
+        i = int(np.argmin(d))
+        return self.points[i:i + max(2, int(round(length / 0.1)) + 1)]
+
+
+class RouteMemory:
+    """The coarse, long-lived cost and obstacle memory, and the search over it."""
+
+    def __init__(self, size: float, resolution: float):
+        self.cost = RollingGrid(size, resolution)
+        self.obstacle = RollingGrid(size, resolution)
+        self.res = resolution
+
+    def recentre(self, x: float, y: float) -> None:
+        self.cost.recentre(x, y)
+        self.obstacle.recentre(x, y)
+
+    def add_costs(self, x, y, values, stamp: int) -> None:
+        self.cost.write(x, y, np.asarray(values, np.float32), stamp)
+
+    def add_obstacles(self, x, y, blocked, stamp: int) -> None:
+        """Free cells first, then blocked ones, so a coarse cell with any blocked sample in it
+        is blocked."""
+        blocked = np.asarray(blocked, bool)
+        x, y = np.asarray(x), np.asarray(y)
+        for sel in (~blocked, blocked):
+            self.obstacle.write(x[sel], y[sel], blocked[sel].astype(np.float32), stamp)
+
+    def plan(self, start: tuple[float, float], goal: tuple[float, float], stamp: int, *,
+             comfort_weight: float, unknown_cost: float, clearance: float, cost_decay_ns: int,
+             obstacle_decay_ns: int) -> Route | None:
+        """The cheapest route from ``start`` to ``goal`` (clamped into the memory), or None
+        when the goal cannot be reached over what is known."""
+        grid = self.cost
+        n = grid.n
+        comfort = grid.fresh(stamp, cost_decay_ns)
+        comfort = np.where(np.isfinite(comfort), comfort, unknown_cost).astype(np.float32)
+        comfort = cv2.blur(comfort, (3, 3))                 # one cell's noise is not a detour
+        blocked = np.nan_to_num(self.obstacle.fresh(stamp, obstacle_decay_ns), nan=0.0) > 0.5
+        free = cv2.distanceTransform((~blocked).astype(np.uint8), cv2.DIST_L2, 3) * self.res
+        costs = 1.0 + comfort_weight * comfort.astype(np.float64)
+        costs[free < clearance] = np.inf
+        r0, c0, inside = grid.cells(start[0], start[1])
+        if not inside:
+            return None
+        goal_cell = self._clamp(goal)
+        # the chair stands where it stands, and a goal may lie near a wall: the inflation
+        # does not close the discs around them (only the obstacles themselves do)
+        k = int(math.ceil(clearance / self.res))
+        for r, c in ((int(r0), int(c0)), goal_cell):
+            rs, cs = slice(max(0, r - k), min(n, r + k + 1)), slice(max(0, c - k), min(n, c + k + 1))
+            rr, cc = np.ogrid[rs, cs]
+            opened = ((rr - r) ** 2 + (cc - c) ** 2 <= k * k) & np.isinf(costs[rs, cs]) \
+                & ~blocked[rs, cs]
+            costs[rs, cs][opened] = 1.0 + comfort_weight * unknown_cost
+        mcp = MCP_Geometric(costs, fully_connected=True)
+        cumulative, _ = mcp.find_costs([(int(r0), int(c0))], [goal_cell])
+        total = float(cumulative[goal_cell])
+        if not math.isfinite(total):
+            return None
+        cells = np.array(mcp.traceback(goal_cell))
+        px, py = grid.centre_of(cells[:, 0], cells[:, 1])
+        pts = np.column_stack([px, py])
+        pts[0] = start
+        if goal_cell == self._cell(goal):
+            pts[-1] = goal
+        corners = self._pull(pts, cumulative[cells[:, 0], cells[:, 1]], costs)
+        return Route(points=_resample(pts[corners]), cost=total, stamp=stamp)
+
+    def _pull(self, pts: np.ndarray, along: np.ndarray, costs: np.ndarray,
+              reach: int = 60, tolerance: float = 0.02) -> list[int]:
+        """String pulling: from each corner, the farthest route point the straight line to
+        which costs no more than the route between them (and crosses nothing impassable).
+        The grid's staircase becomes straight lines; a detour the costs ask for stays."""
+        out, i, n = [0], 0, len(pts)
+        while i < n - 1:
+            j_ok = i + 1
+            for j in range(min(n - 1, i + reach), i + 1, -1):
+                if self._line_cost(pts[i], pts[j], costs) <= (along[j] - along[i]) * \
+                        (1 + tolerance) + 1e-9:
+                    j_ok = j
+                    break
+            out.append(j_ok)
+            i = j_ok
+        return out
+
+    def _line_cost(self, a: np.ndarray, b: np.ndarray, costs: np.ndarray) -> float:
+        """The search's cost (in cell lengths) of the straight line from a to b."""
+        length = math.hypot(*(b - a)) / self.res
+        k = max(2, int(math.ceil(length * 2)) + 1)
+        t = np.linspace(0.0, 1.0, k)
+        r, c, inside = self.cost.cells(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t)
+        if not inside.all():
+            return math.inf
+        values = costs[r, c]
+        return float(np.mean(values) * length) if np.all(np.isfinite(values)) else math.inf
+
+    def _cell(self, p: tuple[float, float]) -> tuple[int, int]:
+        r, c, _ = self.cost.cells(p[0], p[1])
+        return int(r), int(c)
+
+    def _clamp(self, goal: tuple[float, float]) -> tuple[int, int]:
+        n = self.cost.n
+        r, c = self._cell(goal)
+        return min(max(r, 0), n - 1), min(max(c, 0), n - 1)
+
+
+def _resample(points: np.ndarray, spacing: float = 0.1) -> np.ndarray:
+    """The polyline every ``spacing`` metres, its ends kept."""
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    along = np.concatenate([[0.0], np.cumsum(seg)])
+    if along[-1] < spacing:
+        return points[[0, -1]]
+    s = np.append(np.arange(0.0, along[-1], spacing), along[-1])
+    return np.column_stack([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
