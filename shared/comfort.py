@@ -194,3 +194,48 @@ def crest_factor(signal, rate_hz: float, weighting: str = "Wk") -> float:
     w = weighted(signal, rate_hz, weighting)
     rms = np.sqrt(np.mean(w * w))
     return float(np.max(np.abs(w)) / rms) if rms > 0 else float("nan")
+
+
+def aj_series(stamps, accel_z, gyro, rate_hz: float = 200.0,
+              smoothing_s: float = 0.2) -> np.ndarray:
+    """|A| and |J| per axis at every fit centre of a contiguous series (n x 8: A of Z, roll,
+    pitch, yaw, then J), from the same Savitzky-Golay fit as :class:`ComfortMeter`; A of a
+    rotation is its angular acceleration (rad/s²)."""
+    length = int(round(smoothing_s * rate_hz)) | 1
+    rows = savgol_rows(length, rate_hz)
+    x = np.column_stack([np.asarray(accel_z, float), np.asarray(gyro, float)])
+    if len(x) < length:
+        return np.zeros((0, 8))
+    windows = np.lib.stride_tricks.sliding_window_view(x, length, axis=0)   # n x 4 x L
+    fit = np.einsum("kl,nal->nka", rows, windows)                          # n x 3 x 4
+    return np.abs(fit.reshape(len(fit), 12)[:, _AJ])
+
+
+def robust_pmi(stamps, accel_z, gyro, rate_hz: float = 200.0, q: float = 95.0,
+               weights: dict[str, PmiWeights] | None = None) -> dict[str, float]:
+    """PMI per axis from the ``q``-th percentile of |A| and |J| instead of their maxima: a
+    few seconds on one bad stone no longer decide a run's figure."""
+    aj = aj_series(stamps, accel_z, gyro, rate_hz)
+    if not len(aj):
+        return {ax: float("nan") for ax in AXES}
+    p = np.percentile(aj, q, axis=0)
+    w = weights or {a: PmiWeights() for a in AXES}
+    return {ax: pmi(float(p[k]), float(p[k + 4]), w[ax]) for k, ax in enumerate(AXES)}
+
+
+def ride_measures(stamps, accel_z, gyro, rate_hz: float = 200.0) -> dict[str, float]:
+    """The ISO 2631-1 measures of a ride: Wk r.m.s., VDV and crest factor of the vertical
+    acceleration, We r.m.s. of the roll, pitch and yaw accelerations, and the robust PMI."""
+    az = np.asarray(accel_z, float)
+    if len(az) < 64:
+        return {}
+    out = {"wk_rms_z": weighted_rms(az, rate_hz, "Wk"), "vdv_z": vdv(az, rate_hz, "Wk"),
+           "crest_z": crest_factor(az, rate_hz, "Wk")}
+    # angular accelerations: the same fit's first derivative of the rates, signed
+    derivative = savgol_rows(int(round(0.2 * rate_hz)) | 1, rate_hz)[1][::-1]
+    g = np.asarray(gyro, float)
+    for k, ax in enumerate(("roll", "pitch", "yaw")):
+        acc = np.convolve(g[:, k], derivative, mode="valid")
+        out[f"we_rms_{ax}"] = weighted_rms(acc, rate_hz, "We")
+    out.update({f"pmi95_{a}": v for a, v in robust_pmi(stamps, az, gyro, rate_hz).items()})
+    return out

@@ -19,12 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.comfort import session_pmi
+from shared.comfort import ride_measures, session_pmi, vdv, weighted_rms
 
 SCENES = ("scene1_curb_ramp", "scene2_tactile", "scene3_grass_shortcut",
           "scene4_grass_shortcut_b", "scene5_gravel")
 AXES = ("z", "roll", "pitch", "yaw")
 STEP = 0.04          # m: a ground step the chair cannot climb (the sim's MAX_STEP)
+RATE_HZ = 200.0      # the state's rate (the IMU's)
+MIN_PAIRS = 3        # paired runs below which no interval is given
 
 
 @dataclass
@@ -46,13 +48,18 @@ class RunResult:
     peak_accel: float            # m/s², commanded linear
     peak_jerk: float             # m/s³
     status: str = ""
+    ride: dict[str, float] = field(default_factory=dict)     # shared.comfort.ride_measures
+    ride_by_terrain: dict[str, dict[str, float]] = field(default_factory=dict)
     trajectory: list = field(default_factory=list, repr=False)
 
     def row(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k not in ("pmi", "terrain_share",
-                                                                 "trajectory")}
+        d = {k: v for k, v in asdict(self).items() if k not in (
+            "pmi", "terrain_share", "trajectory", "ride", "ride_by_terrain")}
         d.update({f"pmi_{a}": self.pmi.get(a) for a in AXES})
+        d.update({k: round(v, 4) for k, v in self.ride.items()})
         d.update({f"share_{k}": v for k, v in sorted(self.terrain_share.items())})
+        d.update({f"wk_rms_z_{k}": round(v["wk_rms_z"], 4)
+                  for k, v in sorted(self.ride_by_terrain.items())})
         return d
 
 
@@ -112,11 +119,31 @@ def terrain_share(world, traj) -> dict[str, float]:
     return {k: round(v, 4) for k, v in sorted(out.items())}
 
 
+def by_terrain(imu: np.ndarray, terrain: list) -> dict[str, dict[str, float]]:
+    """Wk r.m.s. and VDV of the vertical acceleration on each terrain class the chair rode
+    (the samples under it, by the ground truth's class), and the seconds spent there."""
+    if not len(terrain) or len(imu) < 64:
+        return {}
+    stamps = np.array([t for t, _ in terrain], np.int64)
+    kinds = np.array([k for _, k in terrain])
+    under = kinds[np.clip(np.searchsorted(stamps, imu[:, 0].astype(np.int64), "right") - 1, 0,
+                          len(kinds) - 1)]
+    out = {}
+    for k in sorted(set(under)):
+        sel = under == k
+        if sel.sum() >= 64:
+            out[str(k)] = {"wk_rms_z": weighted_rms(imu[sel, 1], RATE_HZ),
+                           "vdv_z": vdv(imu[sel, 1], RATE_HZ), "seconds": sel.sum() / RATE_HZ}
+    return out
+
+
 def result_of(scene, backend: str, seed: int, transport: str, run) -> RunResult:
     """Score one run (``closed_loop.Run`` or the same fields from the zenoh transport)."""
     imu = np.asarray(run.imu, float).reshape(-1, 5)
-    pmi = session_pmi(imu[:, 0].astype(np.int64), imu[:, 1], imu[:, 2:5]) if len(imu) > 300 \
+    enough = len(imu) > 300
+    pmi = session_pmi(imu[:, 0].astype(np.int64), imu[:, 1], imu[:, 2:5]) if enough \
         else {a: float("nan") for a in AXES}
+    ride = ride_measures(imu[:, 0], imu[:, 1], imu[:, 2:5], RATE_HZ) if enough else {}
     points = [tuple(scene.start[:2])] + [tuple(g) for g in scene.goals]
     straight = path_length(points)
     length = path_length(run.trajectory)
@@ -131,29 +158,43 @@ def result_of(scene, backend: str, seed: int, transport: str, run) -> RunResult:
         pmi={a: float(pmi[a]) for a in AXES}, terrain_share=terrain_share(run.world,
                                                                            run.trajectory),
         peak_accel=round(accel, 3), peak_jerk=round(jerk, 3), status=run.status,
+        ride=ride, ride_by_terrain=by_terrain(imu, getattr(run, "terrain", [])),
         trajectory=[(round(x, 3), round(y, 3)) for x, y in run.trajectory])
 
 
 def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
-                 record: Path | None = None) -> RunResult:
+                 record: Path | None = None, video: Path | None = None) -> RunResult:
     """One run in lock-step with every core built from ``cfg``; ``record``: an MCAP file of
-    every message, as the recorder would write it."""
+    every message, as the recorder would write it; ``video``: an MP4 of the run."""
     from services.planner.closed_loop import drive
 
-    writer = sink = None
+    sinks = []
+    writer = film = None
     if record is not None:
         from services.recorder.mcapio import SessionWriter
         from shared.codec import encode
 
         writer = SessionWriter(record, cfg.vehicle_id)
+        sinks.append(lambda key, msg: writer.add(writer.keys[key], encode(msg),
+                                                 msg.header.stamp))
+    if video is not None:
+        from services.sim.core import SimCore
+        from training.video import RunVideo
 
-        def sink(key, msg):
-            writer.add(writer.keys[key], encode(msg), msg.header.stamp)
+        film = RunVideo(video, SimCore(scene, cfg, seed=seed, render=False))
+        sinks.append(film.on)
+
+    def sink(key, msg):
+        for s in sinks:
+            s(key, msg)
     try:
-        run = drive(scene, backend, seed=seed, limit_s=limit_s, cfg=cfg, sink=sink)
+        run = drive(scene, backend, seed=seed, limit_s=limit_s, cfg=cfg,
+                    sink=sink if sinks else None)
     finally:
         if writer is not None:
             writer.close()
+        if film is not None:
+            film.close()
     return result_of(scene, backend, seed, "lockstep", run)
 
 
@@ -165,6 +206,7 @@ class _BusRun:
 
         self.imu: list = []
         self.commands: list = []
+        self.terrain: list = []
         self.trajectory: list = []
         self.reached, self.curb_contacts, self.seconds, self.status = False, 0, 0.0, ""
         self.world = world
@@ -191,6 +233,7 @@ class _BusRun:
             if t.blocked and not self._blocked:
                 self.curb_contacts += 1
             self._blocked = t.blocked
+            self.terrain.append((t.header.stamp, t.terrain_class))
             p = t.pose.position
             if not self.trajectory or math.hypot(p.x - self.trajectory[-1][0],
                                                  p.y - self.trajectory[-1][1]) > 0.05:
@@ -255,6 +298,20 @@ def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
 # --- the report -------------------------------------------------------------------------------
 
 
+RIDE = ("wk_rms_z", "vdv_z", "crest_z", "we_rms_roll", "we_rms_pitch", "we_rms_yaw",
+        "pmi95_z", "pmi95_roll", "pmi95_pitch", "pmi95_yaw")
+#: what the paired intervals are computed for: (label, value of a run)
+COMPARED = tuple((f"PMI {a}", lambda r, a=a: r.pmi.get(a)) for a in AXES) + (
+    ("Wk RMS z", lambda r: r.ride.get("wk_rms_z")), ("PMI95 z", lambda r: r.ride.get("pmi95_z")))
+
+
+def _mean_std(values) -> tuple[float, float]:
+    v = np.array([np.nan if x is None else x for x in values], float)
+    if not np.isfinite(v).any():
+        return float("nan"), float("nan")
+    return float(np.nanmean(v)), float(np.nanstd(v))
+
+
 def summarise(results: list[RunResult]) -> dict:
     """Mean and spread over runs per scene and backend."""
     out: dict = {}
@@ -264,27 +321,70 @@ def summarise(results: list[RunResult]) -> dict:
     table = {}
     for scene, by_backend in out.items():
         for backend, runs in by_backend.items():
-            row = {"runs": len(runs), "success": sum(r.success for r in runs)}
+            row: dict = {"runs": len(runs), "success": sum(r.success for r in runs)}
             for a in AXES:
-                v = np.array([r.pmi[a] for r in runs], float)
-                row[f"pmi_{a}"] = (float(np.nanmean(v)), float(np.nanstd(v)))
+                row[f"pmi_{a}"] = _mean_std(r.pmi[a] for r in runs)
             for k in metrics:
-                v = np.array([getattr(r, k) if getattr(r, k) is not None else np.nan
-                              for r in runs], float)
-                row[k] = (float(np.nanmean(v)) if np.isfinite(v).any() else float("nan"),
-                          float(np.nanstd(v)) if np.isfinite(v).any() else float("nan"))
+                row[k] = _mean_std(getattr(r, k) for r in runs)
+            for k in RIDE:
+                row[k] = _mean_std(r.ride.get(k) for r in runs)
             shares: dict[str, float] = {}
             for r in runs:
-                for k, s in r.terrain_share.items():
-                    shares[k] = shares.get(k, 0.0) + s / len(runs)
+                for k, share in r.terrain_share.items():
+                    shares[k] = shares.get(k, 0.0) + share / len(runs)
             row["terrain_share"] = {k: round(v, 3) for k, v in sorted(shares.items())}
+            kinds = sorted({k for r in runs for k in r.ride_by_terrain})
+            row["wk_by_terrain"] = {k: _mean_std(r.ride_by_terrain[k]["wk_rms_z"] for r in runs
+                                                 if k in r.ride_by_terrain) for k in kinds}
             table.setdefault(scene, {})[backend] = row
     return table
 
 
-def targets(table: dict) -> dict:
-    """The issue's targets, checked: every run succeeds; RCA's mean PMI lowest on Z, roll and
-    pitch in at least 4 of 5 scenes; RCA's time within 1.3x of the fastest."""
+def paired(results: list[RunResult], reference: str = "rca") -> dict:
+    """Per scene, baseline and compared value: the mean of ``reference`` minus the baseline,
+    paired by seed, with a bootstrap 95 % interval (scipy.stats.bootstrap, percentile,
+    9999 resamples, fixed seed), and the verdict: "lower" or "higher" where the interval
+    excludes 0, else "tie"."""
+    from scipy.stats import bootstrap
+
+    runs: dict = {}
+    for r in results:
+        runs.setdefault(r.scene, {}).setdefault(r.backend, {})[r.seed] = r
+    out: dict = {}
+    for scene, by_backend in runs.items():
+        if reference not in by_backend:
+            continue
+        for base in (b for b in by_backend if b != reference):
+            seeds = sorted(set(by_backend[reference]) & set(by_backend[base]))
+            for label, value in COMPARED:
+                d = np.array([value(by_backend[reference][s]) - value(by_backend[base][s])
+                              for s in seeds
+                              if value(by_backend[reference][s]) is not None
+                              and value(by_backend[base][s]) is not None], float)
+                d = d[np.isfinite(d)]
+                if not len(d):
+                    continue
+                if len(d) < MIN_PAIRS:
+                    lo = hi = float("nan")
+                    verdict = f"n/a (fewer than {MIN_PAIRS} paired runs)"
+                else:
+                    if np.ptp(d) > 0:
+                        ci = bootstrap((d,), np.mean, confidence_level=0.95, n_resamples=9999,
+                                       method="percentile", random_state=0).confidence_interval
+                        lo, hi = float(ci.low), float(ci.high)
+                    else:
+                        lo = hi = float(d.mean())
+                    verdict = "lower" if hi < 0 else "higher" if lo > 0 else "tie"
+                out.setdefault(scene, {}).setdefault(base, {})[label] = {
+                    "diff": float(d.mean()), "low": lo, "high": hi, "n": int(len(d)),
+                    "verdict": verdict}
+    return out
+
+
+def targets(table: dict, pairs: dict | None = None) -> dict:
+    """The targets, checked: every run succeeds; RCA's mean PMI lowest on Z, roll and pitch;
+    RCA lower than every baseline with the 95 % interval excluding 0, per axis; RCA's time
+    over the fastest backend."""
     wins, slow = {}, {}
     for scene, rows in table.items():
         if "rca" not in rows or len(rows) < 2:
@@ -296,8 +396,13 @@ def targets(table: dict) -> dict:
         fastest = min(rows[b]["time_s"][0] for b in rows)
         slow[scene] = round(rows["rca"]["time_s"][0] / fastest, 3)
     every = all(r["success"] == r["runs"] for rows in table.values() for r in rows.values())
+    lower = {a: sorted(s for s, by_base in (pairs or {}).items()
+                       if by_base and all(c.get(f"PMI {a}", {}).get("verdict") == "lower"
+                                          for c in by_base.values()))
+             for a in ("z", "roll", "pitch")}
     return {"all_succeed": every, "rca_lowest_pmi": wins,
-            "rca_lowest_pmi_scenes": sum(wins.values()), "rca_time_over_fastest": slow}
+            "rca_lowest_pmi_scenes": sum(wins.values()), "rca_time_over_fastest": slow,
+            "rca_lower_ci": lower}
 
 
 def _pm(v, digits=3) -> str:
@@ -317,7 +422,7 @@ def colour(backend: str) -> tuple[int, int, int]:
 
 
 def _write_tables(results: list[RunResult], out: Path, settings: dict, table: dict,
-                  check: dict) -> None:
+                  check: dict, pairs: dict) -> None:
     rows = [r.row() for r in results]
     columns = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("share_"), k))
     with open(out / "runs.csv", "w", newline="") as f:
@@ -325,7 +430,7 @@ def _write_tables(results: list[RunResult], out: Path, settings: dict, table: di
         w.writeheader()
         w.writerows(rows)
     (out / "results.json").write_text(json.dumps(
-        {"settings": settings, "targets": check, "summary": table,
+        {"settings": settings, "targets": check, "summary": table, "paired": pairs,
          "runs": [asdict(r) for r in results]}, indent=1, default=float))
 
 
@@ -375,36 +480,93 @@ def _draw_pmi(table: dict, backends: list[str], out: Path) -> None:
     plt.close(fig)
 
 
+def _in_words(pairs: dict, names: list[str]) -> list[str]:
+    """Where RCA wins, ties and loses, scene by scene, on the paper's axes."""
+    lines = []
+    for scene in names:
+        by_base = pairs.get(scene, {})
+        if not by_base:
+            continue
+        parts = []
+        for verdict, word in (("lower", "lower"), ("tie", "no different"),
+                              ("higher", "higher")):
+            axes = [a for a in ("z", "roll", "pitch")
+                    if all(c.get(f"PMI {a}", {}).get("verdict") == verdict
+                           for c in by_base.values())]
+            if axes:
+                parts.append(f"{word} on {', '.join(axes)}")
+        mixed = [a for a in ("z", "roll", "pitch")
+                 if len({c.get(f"PMI {a}", {}).get("verdict") for c in by_base.values()}) > 1]
+        if mixed:
+            parts.append("mixed against the baselines on " + ", ".join(mixed))
+        lines.append(f"- **{scene}**: RCA's PMI is " + "; ".join(parts) + " (95 % intervals "
+                     f"of the paired differences against {', '.join(by_base)}).")
+    return lines
+
+
+def _ci_table(by_base: dict) -> list[str]:
+    lines = ["| RCA minus | value | mean difference | 95 % interval | n | verdict |",
+             "|---|---|---|---|---|---|"]
+    for base, rows in by_base.items():
+        for label, c in rows.items():
+            lines.append(f"| {base} | {label} | {c['diff']:+.3f} | [{c['low']:+.3f}, "
+                         f"{c['high']:+.3f}] | {c['n']} | {c['verdict']} |")
+    return lines
+
+
+def _scene_section(scene: str, rows: dict, by_base: dict) -> list[str]:
+    lines = [f"### {scene}", "", f"![{scene}]({scene}.png)", "",
+             "| backend | success | PMI z | PMI roll | PMI pitch | PMI yaw | Wk RMS z m/s² | "
+             "VDV z m/s^1.75 | crest z | PMI95 z | We RMS roll / pitch rad/s² | time s | "
+             "path / straight | min clearance m | terrain share | Wk RMS z by terrain |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for b, row in rows.items():
+        share = ", ".join(f"{k} {v:.0%}" for k, v in row["terrain_share"].items())
+        wk = ", ".join(f"{k} {v[0]:.2f}" for k, v in row["wk_by_terrain"].items())
+        lines.append(
+            f"| {b} | {row['success']}/{row['runs']} | "
+            + " | ".join(_pm(row[f"pmi_{a}"], 2) for a in AXES)
+            + f" | {_pm(row['wk_rms_z'], 3)} | {_pm(row['vdv_z'], 2)} | "
+              f"{_pm(row['crest_z'], 1)} | {_pm(row['pmi95_z'], 2)} | "
+              f"{_pm(row['we_rms_roll'], 2)} / {_pm(row['we_rms_pitch'], 2)} | "
+              f"{_pm(row['time_s'], 1)} | {_pm(row['path_ratio'], 2)} | "
+              f"{_pm(row['min_clearance_m'], 2)} | {share} | {wk} |")
+    if by_base:
+        lines += [""] + _ci_table(by_base)
+    return lines + [""]
+
+
 def _report_text(table: dict, backends: list[str], settings: dict, check: dict,
-                 n_runs: int) -> str:
+                 pairs: dict, n_runs: int) -> str:
     names = list(table)
+    lower = check["rca_lower_ci"]
     lines = ["# Closed-loop evaluation", "",
              f"{n_runs} runs: {len(names)} scene(s) x {len(backends)} backend(s) x "
-             f"{settings['runs']} run(s), transport {settings['transport']}.  Config: "
-             f"{settings.get('config', 'defaults')}.  Models: {settings['models']}.", "",
-             "## Targets", "",
-             f"- every run succeeds (goal, no curb contact): **{check['all_succeed']}**",
-             f"- RCA lowest mean PMI on Z, roll and pitch: **{check['rca_lowest_pmi_scenes']} of "
-             f"{len(check['rca_lowest_pmi'])}** scenes ({check['rca_lowest_pmi']})",
-             f"- RCA time over the fastest backend: {check['rca_time_over_fastest']}", "",
-             "## PMI per axis", "", "![PMI](pmi.png)", "",
-             "## Every metric (mean ± std over runs)", "",
-             "| scene | backend | success | PMI z | PMI roll | PMI pitch | PMI yaw | time s | "
-             "path / straight | min clearance m | peak accel m/s² | peak jerk m/s³ | "
-             "terrain share |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for s in names:
-        for b, row in table[s].items():
-            share = ", ".join(f"{k} {v:.0%}" for k, v in row["terrain_share"].items())
-            lines.append(
-                f"| {s} | {b} | {row['success']}/{row['runs']} | "
-                + " | ".join(_pm(row[f"pmi_{a}"]) for a in AXES)
-                + f" | {_pm(row['time_s'], 1)} | {_pm(row['path_ratio'], 2)} | "
-                  f"{_pm(row['min_clearance_m'], 2)} | {_pm(row['peak_accel'], 2)} | "
-                  f"{_pm(row['peak_jerk'], 1)} | {share} |")
-    lines += ["", "## Trajectories", ""]
-    lines += [f"![{s}]({s}.png)" for s in names]
-    lines += ["", "Raw numbers: `runs.csv` (one row per run) and `results.json`.", ""]
+             f"{settings['runs']} run(s) (seeds {settings['seed']}..."
+             f"{settings['seed'] + settings['runs'] - 1}), transport {settings['transport']}.  "
+             f"Config: {settings.get('config', 'defaults')}.  Models: {settings['models']}.", "",
+             "## In plain words", ""]
+    lines += _in_words(pairs, names)
+    lines += ["", f"RCA's PMI is lower than every baseline, with the 95 % interval excluding 0, "
+              f"in {len(lower['z'])} of {len(names)} scene(s) on Z, {len(lower['roll'])} on "
+              f"roll and {len(lower['pitch'])} on pitch.  The paper's claim is that RCA gives the "
+              f"lowest PMI of the three approaches (its PMI figure, from 3 runs per scene and "
+              f"approach, without intervals).", "",
+              "## Targets", "",
+              f"- every run succeeds (goal, no curb contact): **{check['all_succeed']}**",
+              f"- RCA lowest mean PMI on Z, roll and pitch: **{check['rca_lowest_pmi_scenes']} "
+              f"of {len(check['rca_lowest_pmi'])}** scenes ({check['rca_lowest_pmi']})",
+              f"- RCA lower with intervals excluding 0: {lower}",
+              f"- RCA time over the fastest backend: {check['rca_time_over_fastest']}", "",
+              "## PMI per axis", "", "![PMI](pmi.png)", "",
+              "PMI per axis, each scene's values divided by its largest (the paper's figure). "
+              "PMI95 is the same formula on the 95th percentiles of |A| and |J| instead of "
+              "their maxima; Wk and We are the ISO 2631-1 weightings, VDV the vibration dose "
+              "value.", "",
+              "## Scenes (mean ± std over runs)", ""]
+    for scene in names:
+        lines += _scene_section(scene, table[scene], pairs.get(scene, {}))
+    lines += ["Raw numbers: `runs.csv` (one row per run) and `results.json`.", ""]
     return "\n".join(lines)
 
 
@@ -415,35 +577,67 @@ def write_report(results: list[RunResult], out: Path, scenes: dict, settings: di
 
     out.mkdir(parents=True, exist_ok=True)
     table = summarise(results)
-    check = targets(table)
+    pairs = paired(results)
+    check = targets(table, pairs)
     present = {b for rows in table.values() for b in rows}
     backends = [b for b in backend_names() if b in present] + sorted(present - set(backend_names()))
-    _write_tables(results, out, settings, table, check)
+    _write_tables(results, out, settings, table, check, pairs)
     _draw_trajectories(results, out, scenes)
     _draw_pmi(table, backends, out)
     path = out / "report.md"
-    path.write_text(_report_text(table, backends, settings, check, len(results)))
+    path.write_text(_report_text(table, backends, settings, check, pairs, len(results)))
     return path, check
 
 
 # --- the human study ---------------------------------------------------------------------------
 
 
-def spearman_table(path: str | Path) -> list[dict]:
+def write_study(results: list[RunResult], videos: dict, folder: Path) -> Path:
+    """``key.csv`` (which video is which run, with its PMI) and ``rankings.csv``, the template
+    people fill in: one row per video, grouped by scene, the rank column empty."""
+    folder.mkdir(parents=True, exist_ok=True)
+    by_task = {(r.scene, r.seed, r.backend): r for r in results}
+    rows = sorted(((videos[t].name, by_task[t]) for t in videos if t in by_task),
+                  key=lambda x: x[0])
+    with open(folder / "key.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["video", "scene", "backend", "seed"] + [f"pmi_{a}" for a in AXES]
+                   + ["wk_rms_z"])
+        for name, r in rows:
+            w.writerow([name, r.scene, r.backend, r.seed] + [r.pmi[a] for a in AXES]
+                       + [r.ride.get("wk_rms_z")])
+    with open(folder / "rankings.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["group", "video", "rank"])
+        for name, r in sorted(rows, key=lambda x: (x[1].scene, x[0])):
+            w.writerow([r.scene, name, ""])
+    return folder / "key.csv"
+
+
+def spearman_table(path: str | Path, key: str | Path | None = None) -> list[dict]:
     """The paper's Table I from a CSV of people's stability rankings.
 
     Columns: ``group`` (one comparison, e.g. a participant and a scene), ``rank`` (the
-    person's rank in the group, 1 = most stable) and ``pmi_z``, ``pmi_roll``, ``pmi_pitch``,
-    ``pmi_yaw`` of the run they ranked.  Within each group the PMI values are ranked too;
-    per axis the table gives Spearman's ρ between the two rankings over all groups and
+    person's rank in the group, 1 = most stable) and either ``pmi_z``, ``pmi_roll``,
+    ``pmi_pitch``, ``pmi_yaw`` of the run they ranked or ``video``, looked up in ``key``
+    (``rca eval --videos`` writes both files).  Within each group the PMI values are ranked
+    too; per axis the table gives Spearman's ρ between the two rankings over all groups and
     its p-value (scipy)."""
     from scipy.stats import rankdata, spearmanr
 
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
+    if key is not None:
+        with open(key, newline="") as f:
+            runs = {r["video"]: r for r in csv.DictReader(f)}
+        for i, r in enumerate(rows, 2):
+            if r.get("video") not in runs:
+                raise ValueError(f"{path}, line {i}: video {r.get('video')!r} is not in {key}")
+            r.update({f"pmi_{a}": runs[r["video"]][f"pmi_{a}"] for a in AXES})
     need = {"group", "rank"} | {f"pmi_{a}" for a in AXES}
     if not rows or not need <= set(rows[0]):
-        raise ValueError(f"{path}: needs the columns {sorted(need)}")
+        raise ValueError(f"{path}: needs the columns {sorted(need)}"
+                         + ("" if key else " (or video, with --key)"))
     groups: dict[str, list[dict]] = {}
     for i, r in enumerate(rows, 2):
         try:
@@ -460,4 +654,3 @@ def spearman_table(path: str | Path) -> list[dict]:
         r = spearmanr(human, pmi)
         out.append({"axis": a, "rho": float(r.statistic), "p": float(r.pvalue), "n": len(human)})
     return out
-

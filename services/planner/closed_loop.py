@@ -55,6 +55,7 @@ class Run:
     trajectory: list = field(default_factory=list)
     imu: list = field(default_factory=list)         # (stamp, accel z, wx, wy, wz) for PMI
     commands: list = field(default_factory=list)    # (stamp, v, w) of every cmd_vel
+    terrain: list = field(default_factory=list)     # (stamp, class under the chair), 50 Hz
     status: str = ""
     world: object = None                            # the sim's World (regions, heights)
 
@@ -78,6 +79,7 @@ def drive(scene: Scenario, backend: str | None = None, seed: int = 0, limit_s: f
     loop.tap("cmd_vel", lambda c: run.commands.append(
         (c.header.stamp, c.twist.linear.x, c.twist.angular.z)))
     loop.tap("planner/status", lambda p: setattr(run, "status", f"{p.state}: {p.reason}"))
+    loop.tap("sim/ground_truth", lambda t: run.terrain.append((t.header.stamp, t.terrain_class)))
     if user.pending:
         loop.publish(user.next_goal(0))
     while sim.t_ns < limit_s * 1e9 and not user.done:

@@ -23,13 +23,14 @@ MODELS = Path(__file__).parents[2] / "models"
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
     assert main(["eval", "--quick", "--out", str(out / "report"), "--models", str(MODELS),
-                 "--record", str(out / "runs")]) == 0
+                 "--record", str(out / "runs"), "--videos"]) == 0
     return out
 
 
 def test_quick_evaluation_writes_every_section(quick):
     report = (quick / "report" / "report.md").read_text()
-    for section in ("## Targets", "## PMI per axis", "## Every metric", "## Trajectories",
+    for section in ("## In plain words", "## Targets", "## PMI per axis", "## Scenes",
+                    "| RCA minus |", "Wk RMS z",
                     "pmi.png", "scene2_tactile.png"):
         assert section in report
     for backend in backend_names():
@@ -108,3 +109,55 @@ def test_command_peaks_and_path_metrics_by_hand():
     accel, jerk = ev.command_peaks([(int(s * 1e9), x, 0.0) for s, x in zip(t, v)])
     assert accel == pytest.approx(1.0) and jerk == pytest.approx(20.0, rel=1e-6)
     assert ev.path_length([(0, 0), (3, 4), (3, 5)]) == pytest.approx(6.0)
+
+
+def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
+    import csv
+
+    from training.video import read_back
+
+    folder = quick / "report" / "videos"
+    videos = sorted(folder.glob("video_*.mp4"))
+    assert len(videos) == 3
+    for v in videos:
+        frames, width, height = read_back(v)
+        assert frames > 100 and (width, height) == (960, 512)   # 5 Hz over a ~30 s run
+    with open(folder / "key.csv", newline="") as f:
+        key = list(csv.DictReader(f))
+    assert sorted(r["backend"] for r in key) == sorted(backend_names())
+    assert {r["video"] for r in key} == {v.name for v in videos}
+    with open(folder / "rankings.csv", newline="") as f:
+        template = list(csv.DictReader(f))
+    assert {r["rank"] for r in template} == {""} and {r["group"] for r in template} == {
+        "scene2_tactile"}
+    filled = tmp_path / "filled.csv"
+    by_z = sorted(key, key=lambda r: float(r["pmi_z"]))
+    filled.write_text("group,video,rank\n" + "".join(
+        f"scene2_tactile,{r['video']},{i + 1}\n" for i, r in enumerate(by_z)))
+    table = {r["axis"]: r for r in ev.spearman_table(filled, folder / "key.csv")}
+    assert table["z"]["rho"] == pytest.approx(1.0)
+    assert main(["eval", "spearman", str(filled), "--key", str(folder / "key.csv")]) == 0
+
+
+def _result(scene, backend, seed, z):
+    return ev.RunResult(scene=scene, backend=backend, seed=seed, transport="lockstep",
+                        success=True, reached=True, curb_contacts=0, time_s=30.0, path_m=10.0,
+                        straight_m=10.0, path_ratio=1.0, min_clearance_m=None,
+                        pmi={"z": z, "roll": 1.0 + 0.1 * seed, "pitch": 1.0, "yaw": 1.0},
+                        terrain_share={}, peak_accel=0.5, peak_jerk=1.0)
+
+
+def test_paired_intervals_say_lower_only_where_they_exclude_zero():
+    results = []
+    for seed in range(5):
+        results += [_result("s", "rca", seed, 1.0 + 0.05 * seed),
+                    _result("s", "geometric", seed, 2.0 + 0.07 * seed),
+                    _result("s", "semantic", seed, 1.0 + 0.05 * seed + (0.3 if seed % 2 else
+                                                                        -0.3))]
+    pairs = ev.paired(results)["s"]
+    assert pairs["geometric"]["PMI z"]["verdict"] == "lower"
+    assert pairs["geometric"]["PMI z"]["high"] < 0
+    assert pairs["semantic"]["PMI z"]["verdict"] == "tie"
+    assert pairs["semantic"]["PMI z"]["low"] < 0 < pairs["semantic"]["PMI z"]["high"]
+    few = ev.paired([_result("s", "rca", 0, 1.0), _result("s", "geometric", 0, 2.0)])
+    assert few["s"]["geometric"]["PMI z"]["verdict"].startswith("n/a")

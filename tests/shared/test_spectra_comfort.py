@@ -136,3 +136,19 @@ def test_weighted_rms_of_a_sine_is_its_rms_times_the_gain():
     # VDV of a steady sine: (3/8 · A_w⁴ · T)^¼ with A_w its weighted peak
     peak = amp * iso2631_gain(f)
     assert vdv(x, rate) == pytest.approx((3 / 8 * peak ** 4 * 20) ** 0.25, rel=1e-2)
+
+
+def test_the_offline_fit_gives_the_streaming_session_pmi_and_a_robust_one_below_it():
+    from shared.comfort import AXES, aj_series, pmi, robust_pmi
+
+    rng = np.random.default_rng(3)
+    n = 3000
+    t = np.arange(n) * 5_000_000
+    az, gyro = rng.normal(0, 0.4, n), rng.normal(0, 0.03, (n, 3))
+    az[1500] += 8.0                                  # one bad stone
+    peaks = aj_series(t, az, gyro).max(axis=0)
+    live = session_pmi(t, az, gyro)
+    for k, a in enumerate(AXES):
+        assert pmi(peaks[k], peaks[k + 4]) == pytest.approx(live[a], rel=1e-9)
+    robust = robust_pmi(t, az, gyro)
+    assert robust["z"] < 0.5 * live["z"]             # the one stone does not decide it

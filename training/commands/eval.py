@@ -1,16 +1,19 @@
 """``rca eval``: the paper's closed-loop experiment, and its human-study analysis.
 
-    rca eval --out DIR                        # 5 scenes x {rca, semantic, geometric} x 3 runs
+    rca eval --out DIR                        # 5 scenes x {rca, semantic, geometric} x 5 runs
     rca eval --quick --out DIR                # 1 scene x 3 backends x 1 run (CI)
     rca eval --scenario my_street.toml --out DIR
-    rca eval spearman RANKINGS.csv            # Table I: people's rankings vs PMI ranks
+    rca eval --videos --out DIR               # + one MP4 per run for a human study
+    rca eval spearman RANKINGS.csv --key DIR/videos/key.csv   # Table I: rankings vs PMI
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 QUICK_SCENE = "scene2_tactile"
@@ -45,7 +48,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="scenes to run (default: the paper's five)")
     parser.add_argument("--backends", nargs="+", metavar="BACKEND",
                         help="terrain backends to compare (default: every registered one)")
-    parser.add_argument("--runs", type=int, default=3, help="runs per scene and backend")
+    parser.add_argument("--runs", type=int, default=5, help="runs (seeds) per scene and backend")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                        help="runs in parallel, one process each (default: the cores)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first run")
     parser.add_argument("--config", default=None,
                         help=f"vehicle config every core is built from (default: "
@@ -56,6 +61,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--transport", choices=["lockstep", "zenoh"], default="lockstep",
                         help="lockstep: the cores in one process; zenoh: the real processes")
     parser.add_argument("--record", metavar="DIR", help="lockstep: record every run to MCAP")
+    parser.add_argument("--videos", action="store_true",
+                        help="lockstep: one MP4 per run under OUT/videos, names shuffled, with "
+                             "key.csv and a rankings template for people to fill in")
+    parser.add_argument("--key", help="spearman: the videos' key.csv, for rankings that name "
+                        "videos instead of giving PMI columns")
 
 
 class _Refused(Exception):
@@ -65,9 +75,11 @@ class _Refused(Exception):
 def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "spearman":
-            return _spearman(args.rankings)
+            return _spearman(args.rankings, args.key)
         if not args.out:
             raise _Refused("--out DIR is required")
+        if args.videos and args.transport != "lockstep":
+            raise _Refused("--videos needs the lockstep transport")
         scenes, sources = _scenes(args)
         backends, cfg, models = _stack(args)
     except _Refused as exc:
@@ -76,13 +88,13 @@ def run(args: argparse.Namespace) -> int:
     return _evaluate(args, scenes, sources, backends, cfg, models)
 
 
-def _spearman(rankings: str | None) -> int:
+def _spearman(rankings: str | None, key: str | None) -> int:
     from training import evaluation as ev
 
     if not rankings:
         raise _Refused("give the rankings CSV")
     try:
-        table = ev.spearman_table(rankings)
+        table = ev.spearman_table(rankings, key)
     except (OSError, ValueError) as exc:
         raise _Refused(str(exc)) from None
     print(f"{'axis':<6} {'rho':>7} {'p':>10} {'n':>5}")
@@ -129,40 +141,71 @@ def _stack(args):
     return backends, cfg, {b: p for b, p in models.items() if b in backends}
 
 
+def _one_run(transport: str, scene, source: str, backend: str, seed: int, cfg, limit: float,
+             record: Path | None, video: Path | None):
+    """One run in a worker process: (result, wall seconds)."""
+    from training import evaluation as ev
+
+    t = time.monotonic()
+    if transport == "zenoh":
+        r = ev.run_zenoh(scene, backend, seed, cfg, limit, source)
+    else:
+        r = ev.run_lockstep(scene, backend, seed, cfg, limit, record, video)
+    return r, time.monotonic() - t
+
+
+def _video_names(tasks: list, folder: Path, seed: int) -> dict:
+    """A shuffled name per run (video_000.mp4 ...): nobody can tell the approach from it."""
+    import numpy as np
+
+    order = np.random.default_rng(seed).permutation(len(tasks))
+    return {task: folder / f"video_{int(k):03d}.mp4" for task, k in zip(tasks, order)}
+
+
 def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, models) -> int:
     """Every scene x run x backend, one line each, then the report."""
     from training import evaluation as ev
 
     runs = 1 if args.quick else args.runs
+    if args.transport == "zenoh":
+        args.jobs = 1          # each run is a whole stack in real time: one at a time
     record = Path(args.record) if args.record else None
     if record:
         record.mkdir(parents=True, exist_ok=True)
-    results = []
+    tasks = [(name, seed, backend) for name in scenes
+             for seed in range(args.seed, args.seed + runs) for backend in backends]
+    videos = _video_names(tasks, Path(args.out) / "videos", args.seed) if args.videos else {}
     t0 = time.monotonic()
-    for name, scene in scenes.items():
-        for seed in range(args.seed, args.seed + runs):
-            for backend in backends:
-                t = time.monotonic()
-                try:
-                    if args.transport == "zenoh":
-                        r = ev.run_zenoh(scene, backend, seed, cfg, args.limit, sources[name])
-                    else:
-                        r = ev.run_lockstep(scene, backend, seed, cfg, args.limit,
-                                            record / f"{name}_{backend}_{seed}.mcap"
-                                            if record else None)
-                except Exception as exc:      # a model the terrain service refuses
-                    print(f"rca eval: {name} {backend}: {exc}", file=sys.stderr)
-                    return 1
-                results.append(r)
-                pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in ev.AXES)
-                print(f"{name:<24} {backend:<9} seed {seed}  "
-                      f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
-                      f"({time.monotonic() - t:.0f} s)", flush=True)
+    results = []
+    with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(tasks)))) as pool:
+        futures = {pool.submit(_one_run, args.transport, scenes[name], sources[name], backend,
+                               seed, cfg, args.limit,
+                               record / f"{name}_{backend}_{seed}.mcap" if record else None,
+                               videos.get((name, seed, backend))):
+                   (name, seed, backend) for name, seed, backend in tasks}
+        for future in as_completed(futures):
+            name, seed, backend = futures[future]
+            try:
+                r, wall = future.result()
+            except Exception as exc:      # a model the terrain service refuses
+                print(f"rca eval: {name} {backend}: {exc}", file=sys.stderr)
+                for f in futures:
+                    f.cancel()
+                return 1
+            results.append(r)
+            pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in ev.AXES)
+            print(f"{name:<24} {backend:<9} seed {seed}  "
+                  f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
+                  f"({wall:.0f} s)", flush=True)
+    order = {task: i for i, task in enumerate(tasks)}
+    results.sort(key=lambda r: order[(r.scene, r.seed, r.backend)])
     settings = {"scenes": list(scenes), "backends": backends, "runs": runs,
                 "seed": args.seed, "transport": args.transport, "config": cfg.source,
                 "models": models, "limit_s": args.limit,
                 "wall_s": round(time.monotonic() - t0, 1)}
     path, check = ev.write_report(results, Path(args.out), scenes, settings)
+    if videos:
+        print(ev.write_study(results, {t: videos[t] for t in tasks}, Path(args.out) / "videos"))
     print(f"{path}: every run succeeded: {check['all_succeed']}; RCA lowest PMI in "
           f"{check['rca_lowest_pmi_scenes']} of {len(check['rca_lowest_pmi'])} scenes")
     return 0
