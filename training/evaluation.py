@@ -481,27 +481,23 @@ def _draw_pmi(table: dict, backends: list[str], out: Path) -> None:
 
 
 def _in_words(pairs: dict, names: list[str]) -> list[str]:
-    """Where RCA wins, ties and loses, scene by scene, on the paper's axes."""
+    """Where RCA wins, ties and loses, scene by scene and baseline by baseline, on the
+    paper's axes."""
+    words = {"lower": "lower", "tie": "no different", "higher": "higher"}
     lines = []
     for scene in names:
-        by_base = pairs.get(scene, {})
-        if not by_base:
-            continue
         parts = []
-        for verdict, word in (("lower", "lower"), ("tie", "no different"),
-                              ("higher", "higher")):
-            axes = [a for a in ("z", "roll", "pitch")
-                    if all(c.get(f"PMI {a}", {}).get("verdict") == verdict
-                           for c in by_base.values())]
-            if axes:
-                parts.append(f"{word} on {', '.join(axes)}")
-        mixed = [a for a in ("z", "roll", "pitch")
-                 if len({c.get(f"PMI {a}", {}).get("verdict") for c in by_base.values()}) > 1]
-        if mixed:
-            parts.append("mixed against the baselines on " + ", ".join(mixed))
-        lines.append(f"- **{scene}**: RCA's PMI is " + "; ".join(parts) + " (95 % intervals "
-                     f"of the paired differences against {', '.join(by_base)}).")
-    return lines
+        for base, rows in pairs.get(scene, {}).items():
+            said = {}
+            for a in ("z", "roll", "pitch"):
+                v = rows.get(f"PMI {a}", {}).get("verdict", "n/a")
+                said.setdefault(words.get(v, v), []).append(a)
+            parts.append(f"against {base}: " + ", ".join(f"{w} on {'/'.join(ax)}"
+                                                       for w, ax in said.items()))
+        if parts:
+            lines.append(f"- **{scene}**: RCA's PMI " + "; ".join(parts) + ".")
+    return lines + ["", "(\"lower\" and \"higher\" only where the 95 % interval of the "
+                    "paired difference excludes 0.)"]
 
 
 def _ci_table(by_base: dict) -> list[str]:

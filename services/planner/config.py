@@ -48,8 +48,9 @@ class PlannerSettings(Section):
     route_rate_hz: float = Field(default=2.0, gt=0, description="route searches, sensor time")
     route_comfort_weight: float = Field(default=4.0, ge=0, description=(
         "edge cost = length x (1 + this x comfort cost)"))
-    route_unknown_cost: float = Field(default=0.2, ge=0, le=1, description=(
-        "comfort cost of a cell never seen: optimistic, so the route explores"))
+    route_unknown_cost: float = Field(default=0.05, ge=0, le=1, description=(
+        "comfort cost of a cell never seen: optimistic (as cheap as smooth ground, "
+        "asphalt 0.03-0.05), so the route looks for a smooth way round before it has seen one"))
     route_cost_decay: float = Field(default=120.0, gt=0, description="s a cost is remembered")
     route_obstacle_decay: float = Field(default=600.0, gt=0, description=(
         "s an obstacle is remembered: long, so a dead end stays known while backing out"))
