@@ -54,14 +54,16 @@ def measure(cycles: int) -> dict[str, np.ndarray]:
         searched = core.counters["routes"] + core.counters["no_route"] > routes
         core._next_cycle = t + period        # time a scoring-only cycle on the same state
         st2 = st.model_copy(update={"header": m.Header(stamp=t + period, frame_id="odom")})
+        routes = core.counters["routes"] + core.counters["no_route"]
         t2 = time.perf_counter()
         core.on_state(st2)
         t3 = time.perf_counter()
+        searched_again = core.counters["routes"] + core.counters["no_route"] > routes
         core._next_cycle = t + period
         if i >= 20:
             assert any(isinstance(o, m.TwistStamped) for o in out)
             (route if searched else full).append((t1 - t0) * 1e3)
-            scoring.append((t3 - t2) * 1e3)
+            (route if searched_again else scoring).append((t3 - t2) * 1e3)
     return {"full": np.array(full), "scoring": np.array(scoring), "route": np.array(route)}
 
 

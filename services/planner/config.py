@@ -54,5 +54,8 @@ class PlannerSettings(Section):
     route_cost_decay: float = Field(default=120.0, gt=0, description="s a cost is remembered")
     route_obstacle_decay: float = Field(default=600.0, gt=0, description=(
         "s an obstacle is remembered: long, so a dead end stays known while backing out"))
+    route_switch_margin: float = Field(default=0.15, ge=0, description=(
+        "the route followed is kept while it costs at most this fraction more than the "
+        "cheapest (no turning back and forth between two near-equal ways)"))
     carrot_distance: float = Field(default=2.5, gt=0, description=(
         "m along the route: the point the local planner steers toward"))

@@ -70,6 +70,11 @@ def make_library(length: float, spacing: float = 0.1):
     return np.array(paths), np.array(meta)
 
 
+def _clip(v: float, limit: float) -> float:
+    """``v`` within ±``limit`` (plain floats: this runs 20 times a cycle)."""
+    return -limit if v < -limit else limit if v > limit else v
+
+
 class Smoother:
     """A command under acceleration and jerk limits."""
 
@@ -91,11 +96,10 @@ class Smoother:
             if abs(dist) < 1e-4 and abs(self.rate) <= j_max * h:
                 self.value, self.rate = target, 0.0
                 continue
-            want = float(np.clip(dist / 0.25, -a_max, a_max))   # approach in about 0.25 s
+            want = _clip(dist / 0.25, a_max)                 # approach in about 0.25 s
             brake = math.sqrt(2 * j_max * abs(dist))         # what can still be taken out
-            want = float(np.clip(want, -brake, brake))
-            self.rate += float(np.clip(want - self.rate, -j_max * h, j_max * h))
-            self.rate = float(np.clip(self.rate, -a_max, a_max))
+            want = _clip(want, brake)
+            self.rate = _clip(self.rate + _clip(want - self.rate, j_max * h), a_max)
             self.value += self.rate * h
         return self.value
 
@@ -184,12 +188,11 @@ class PlannerCore:
         by = cm.origin_y + (rows + 0.5) * cm.resolution
         wx, wy = _to_odom(pose, bx, by)
         values = cost[rows, cols]
-        self.cost.recentre(pose[0], pose[1])
+        self._recentre(pose[0], pose[1])
         old = self.cost.read(wx, wy, cm.header.stamp, int(self.s.decay_time * 1e9))
         a = self.s.cost_smoothing
         values = np.where(np.isfinite(old), old + a * (values - old), values).astype(np.float32)
         self.cost.write(wx, wy, values, cm.header.stamp)
-        self.route_memory.recentre(pose[0], pose[1])
         self.route_memory.add_costs(wx, wy, values, cm.header.stamp)
         self.last_costmap = cm.header.stamp
         if self.state is not None and cm.header.stamp - self.state.header.stamp > \
@@ -207,46 +210,65 @@ class PlannerCore:
         c = np.floor(pts[:, 0] / res).astype(np.int64) + n // 2
         r = np.floor(pts[:, 1] / res).astype(np.int64) + n // 2
         ok = (c >= 0) & (c < n) & (r >= 0) & (r < n)
-        cell = r[ok] * n + c[ok]
+        if not ok.any():
+            return
+        # only the window the points cover (and the cells a step or the growth reaches)
+        c0, r0 = max(0, int(c[ok].min()) - 2), max(0, int(r[ok].min()) - 2)
+        w, h = min(n, int(c[ok].max()) + 3) - c0, min(n, int(r[ok].max()) + 3) - r0
+        cell = (r[ok] - r0) * w + (c[ok] - c0)
         z = pts[ok, 2]
-        count = np.bincount(cell, minlength=n * n)
-        seen = (count > 0).reshape(n, n)
-        mean = (np.bincount(cell, z, minlength=n * n) / np.maximum(count, 1)).reshape(n, n)
-        flat_top = np.full(n * n, -np.inf)
+        count = np.bincount(cell, minlength=h * w)
+        seen = (count > 0).reshape(h, w)
+        mean = (np.bincount(cell, z, minlength=h * w) / np.maximum(count, 1)).reshape(h, w)
+        flat_top = np.full(h * w, -np.inf)
         np.maximum.at(flat_top, cell, z)
-        top = flat_top.reshape(n, n)
+        top = flat_top.reshape(h, w)
         # a step: a neighbouring cell (8-neighbourhood) whose mean height differs by more than
         # max_step; a ramp's slope over one cell stays far below it, a curb does not
         m_in = np.where(seen, mean, np.nan)
         padded = np.pad(m_in, 1, constant_values=np.nan)
-        step: np.ndarray = np.zeros((n, n))
+        step: np.ndarray = np.zeros((h, w))
         with np.errstate(invalid="ignore"):
             for i in range(3):
                 for j in range(3):
                     if i == 1 and j == 1:
                         continue
-                    diff = np.abs(padded[i:i + n, j:j + n] - m_in)
+                    diff = np.abs(padded[i:i + h, j:j + w] - m_in)
                     step = np.fmax(step, np.nan_to_num(diff, nan=0.0))
         near = np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5
         ground = float(np.percentile(z[near], 10)) if near.any() else 0.0   # the ground the chair is on
         blocked = (step > self.s.max_step) | (top - ground > self.s.obstacle_height)
         # grown by one cell, so that a path's samples cannot slip through a thin obstacle
         grown = np.pad(blocked, 1)
-        blocked = np.max([grown[i:i + n, j:j + n] for i in range(3) for j in range(3)], axis=0)
+        blocked = np.max([grown[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
         rows, cols = np.nonzero(seen)
-        bx = (cols - n // 2 + 0.5) * res
-        by = (rows - n // 2 + 0.5) * res
+        flags = blocked[rows, cols]
+        bx = (cols + c0 - n // 2 + 0.5) * res
+        by = (rows + r0 - n // 2 + 0.5) * res
         wx, wy = _to_odom(pose, bx, by)
-        self.obstacle.recentre(pose[0], pose[1])
-        self.obstacle.write(wx, wy, blocked[rows, cols].astype(np.float32), pc.header.stamp)
-        self.route_memory.recentre(pose[0], pose[1])
-        self.route_memory.add_obstacles(wx, wy, blocked[rows, cols], pc.header.stamp)
+        self._recentre(pose[0], pose[1])
+        self.obstacle.write(wx, wy, flags.astype(np.float32), pc.header.stamp)
+        self.route_memory.add_obstacles(wx, wy, flags, pc.header.stamp)
+
+    def _recentre(self, x: float, y: float) -> None:
+        """Every grid follows the chair together, so the local two share their origin and a
+        point's cells are found once for both (``_read``)."""
+        self.cost.recentre(x, y)
+        self.obstacle.recentre(x, y)
+        self.route_memory.recentre(x, y)
+
+    def _read(self, fx, fy, stamp: int) -> tuple[np.ndarray, np.ndarray]:
+        """(blocked, comfort cost) at odom points, unknown cost where unknown."""
+        decay = int(self.s.decay_time * 1e9)
+        if math.isnan(self.cost.ox):
+            return np.zeros(np.shape(fx), bool), np.full(np.shape(fx), self.s.unknown_cost)
+        cells = self.cost.cells(fx, fy)
+        blocked = self.obstacle.lookup(cells, stamp, decay, default=0.0) > 0.5
+        return blocked, self.cost.lookup(cells, stamp, decay, default=self.s.unknown_cost)
 
     def on_state(self, st: m.VehicleState) -> list[m.Message]:
         self.state = st
-        self.cost.recentre(st.position.x, st.position.y)
-        self.obstacle.recentre(st.position.x, st.position.y)
-        self.route_memory.recentre(st.position.x, st.position.y)
+        self._recentre(st.position.x, st.position.y)
         self._states.append(st)
         if len(self._states) > 400:
             del self._states[:200]
@@ -332,7 +354,8 @@ class PlannerCore:
             (x, y), goal, stamp, comfort_weight=s.route_comfort_weight * self._progress_scale,
             unknown_cost=s.route_unknown_cost, clearance=s.vehicle_width / 2 + s.margin,
             cost_decay_ns=int(s.route_cost_decay * 1e9),
-            obstacle_decay_ns=int(s.route_obstacle_decay * 1e9))
+            obstacle_decay_ns=int(s.route_obstacle_decay * 1e9), keep=self.route,
+            keep_margin=s.route_switch_margin)
         self.counters["routes" if self.route is not None else "no_route"] += 1
         return self.route
 
@@ -356,21 +379,21 @@ class PlannerCore:
     def _choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight):
         """The path to follow: (base-frame points, mean cost, free paths), or None."""
         s = self.s
-        decay = int(s.decay_time * 1e9)
         for scale, rng in SCALES:
             pts = self.paths * scale
             n_pts = max(2, int(pts.shape[1] * rng))
             if distance is not None:     # no need to look past the goal
                 n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
             pts = pts[:, :n_pts]
-            foot = self._footprint(scale)[:, :n_pts]
-            fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
-            fx, fy = fx.astype(np.float32), fy.astype(np.float32)
-            blocked = self.obstacle.read(fx, fy, stamp, decay, default=0.0) > 0.5
+            foot = self._footprint(scale)[:, :n_pts]           # float32: the hot path
+            c, sn = math.cos(yaw), math.sin(yaw)
+            fx = x + c * foot[..., 0] - sn * foot[..., 1]
+            fy = y + sn * foot[..., 0] + c * foot[..., 1]
+            blocked, cells_cost = self._read(fx, fy, stamp)
             free = ~blocked.any(axis=(1, 2))
             if not free.any():
                 continue
-            cost = self.cost.read(fx, fy, stamp, decay, default=s.unknown_cost).mean(axis=(1, 2))
+            cost = cells_cost.mean(axis=(1, 2))
             end = pts[:, -1]
             end_dir = np.arctan2(end[:, 1], end[:, 0])
             turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
@@ -409,11 +432,10 @@ class PlannerCore:
         foot = self._sweep(line)
         fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
         fx, fy = fx.astype(np.float32), fy.astype(np.float32)
-        decay = int(self.s.decay_time * 1e9)
-        if (self.obstacle.read(fx, fy, stamp, decay, default=0.0) > 0.5).any():
+        blocked, cells_cost = self._read(fx, fy, stamp)
+        if blocked.any():
             return None
-        cost = float(self.cost.read(fx, fy, stamp, decay, default=self.s.unknown_cost).mean())
-        return line, cost
+        return line, float(cells_cost.mean())
 
     def _sweep(self, line: np.ndarray) -> np.ndarray:
         """The swept footprint of a base-frame polyline: points x lateral x 2."""
@@ -446,6 +468,7 @@ class PlannerCore:
             nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
             nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
             foot = pts[:, :, None, :] + nrm[:, :, None, :] * self._lateral[None, None, :, None]
+            foot = foot.astype(np.float32)
             self._footprints[scale] = foot
         return foot
 

@@ -46,10 +46,15 @@ class RollingGrid:
     def read(self, x, y, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
         if math.isnan(self.ox):
             return np.full(np.shape(x), default, np.float32)
-        r, c, inside = self.cells(x, y)
-        rr, cc = np.clip(r, 0, self.n - 1), np.clip(c, 0, self.n - 1)
-        v = self.value[rr, cc]
-        fresh = inside & (now - self.seen[rr, cc] <= decay_ns) & np.isfinite(v)
+        return self.lookup(self.cells(x, y), now, decay_ns, default)
+
+    def lookup(self, cells, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
+        """``read`` at cells already found (``cells(x, y)`` of a grid of the same geometry and
+        origin): several grids read at one set of points pay for the arithmetic once."""
+        r, c, inside = cells
+        flat = np.where(inside, r * self.n + c, 0)
+        v = self.value.ravel().take(flat)
+        fresh = inside & (now - self.seen.ravel().take(flat) <= decay_ns) & np.isfinite(v)
         return np.where(fresh, v, default)
 
     def fresh(self, now: int, decay_ns: int) -> np.ndarray:

@@ -44,6 +44,8 @@ class Route:
         """The route from the point nearest the chair, ``length`` metres of it."""
         d = np.hypot(self.points[:, 0] - x, self.points[:, 1] - y)
         i = int(np.argmin(d))
+        if not math.isfinite(length):
+            return self.points[i:]
         return self.points[i:i + max(2, int(round(length / 0.1)) + 1)]
 
 
@@ -72,9 +74,13 @@ class RouteMemory:
 
     def plan(self, start: tuple[float, float], goal: tuple[float, float], stamp: int, *,
              comfort_weight: float, unknown_cost: float, clearance: float, cost_decay_ns: int,
-             obstacle_decay_ns: int) -> Route | None:
+             obstacle_decay_ns: int, keep: Route | None = None,
+             keep_margin: float = 0.15) -> Route | None:
         """The cheapest route from ``start`` to ``goal`` (clamped into the memory), or None
-        when the goal cannot be reached over what is known."""
+        when the goal cannot be reached over what is known.  ``keep``: the route followed so
+        far, kept (from the chair on) while it is still passable and costs at most
+        ``keep_margin`` more than the cheapest: two near-equal ways do not make the chair
+        turn back and forth."""
         grid = self.cost
         n = grid.n
         comfort = grid.fresh(stamp, cost_decay_ns)
@@ -102,6 +108,14 @@ class RouteMemory:
         total = float(cumulative[goal_cell])
         if not math.isfinite(total):
             return None
+        end = np.array(goal) if goal_cell == self._cell(goal) else \
+            np.array(grid.centre_of(*goal_cell), float)
+        if keep is not None and np.hypot(*(keep.points[-1] - end)) <= 2 * self.res:
+            rest = np.vstack([start, keep.ahead(start[0], start[1], math.inf)])
+            kept = sum(self._line_cost(a, b, costs) for a, b in zip(rest[:-1:5], rest[5::5]))
+            kept += self._line_cost(rest[len(rest) - 1 - (len(rest) - 1) % 5], rest[-1], costs)
+            if kept <= total * (1 + keep_margin):
+                return Route(points=_resample(rest), cost=kept, stamp=stamp)
         cells = np.array(mcp.traceback(goal_cell))
         px, py = grid.centre_of(cells[:, 0], cells[:, 1])
         pts = np.column_stack([px, py])
