@@ -55,7 +55,7 @@ class PlannerSettings(Section):
     route_obstacle_decay: float = Field(default=600.0, gt=0, description=(
         "s an obstacle is remembered: long, so a dead end stays known while backing out"))
     route_switch_margin: float = Field(default=0.15, ge=0, description=(
-        "the route followed is kept while it costs at most this fraction more than the "
-        "cheapest (no turning back and forth between two near-equal ways)"))
+        "a new route that would turn the chair back must be this fraction cheaper than the "
+        "one followed (no back and forth between two near-equal ways round)"))
     carrot_distance: float = Field(default=2.5, gt=0, description=(
         "m along the route: the point the local planner steers toward"))

@@ -108,22 +108,27 @@ class RouteMemory:
         total = float(cumulative[goal_cell])
         if not math.isfinite(total):
             return None
-        end = np.array(goal) if goal_cell == self._cell(goal) else \
-            np.array(grid.centre_of(*goal_cell), float)
-        if keep is not None and np.hypot(*(keep.points[-1] - end)) <= 2 * self.res:
-            rest = np.vstack([start, keep.ahead(start[0], start[1], math.inf)])
-            kept = sum(self._line_cost(a, b, costs) for a, b in zip(rest[:-1:5], rest[5::5]))
-            kept += self._line_cost(rest[len(rest) - 1 - (len(rest) - 1) % 5], rest[-1], costs)
-            if kept <= total * (1 + keep_margin):
-                return Route(points=_resample(rest), cost=kept, stamp=stamp)
         cells = np.array(mcp.traceback(goal_cell))
         px, py = grid.centre_of(cells[:, 0], cells[:, 1])
         pts = np.column_stack([px, py])
         pts[0] = start
         if goal_cell == self._cell(goal):
             pts[-1] = goal
-        corners = self._pull(pts, cumulative[cells[:, 0], cells[:, 1]], costs)
-        return Route(points=_resample(pts[corners]), cost=total, stamp=stamp)
+        corners = pts[self._pull(pts, cumulative[cells[:, 0], cells[:, 1]], costs)]
+        cost = self._polyline_cost(corners, costs)
+        if keep is not None and np.hypot(*(keep.points[-1] - pts[-1])) <= 2 * self.res:
+            rest = np.vstack([start, keep.ahead(start[0], start[1], math.inf)])
+            kept = self._polyline_cost(rest[::5] if len(rest) % 5 == 1 else
+                                       np.vstack([rest[::5], rest[-1:]]), costs)
+            # the margin holds where the new way would turn the chair back (the back and
+            # forth between two ways round); a new way off to the side wins when cheaper
+            margin = keep_margin if _turn(rest, corners) > math.radians(60) else 0.0
+            if kept <= cost * (1 + margin):          # measured alike: along the lines
+                return Route(points=_resample(rest), cost=kept, stamp=stamp)
+        return Route(points=_resample(corners), cost=cost, stamp=stamp)
+
+    def _polyline_cost(self, points: np.ndarray, costs: np.ndarray) -> float:
+        return float(sum(self._line_cost(a, b, costs) for a, b in zip(points[:-1], points[1:])))
 
     def _pull(self, pts: np.ndarray, along: np.ndarray, costs: np.ndarray,
               reach: int = 60, tolerance: float = 0.02) -> list[int]:
@@ -161,6 +166,16 @@ class RouteMemory:
         n = self.cost.n
         r, c = self._cell(goal)
         return min(max(r, 0), n - 1), min(max(c, 0), n - 1)
+
+
+def _turn(a: np.ndarray, b: np.ndarray, reach: float = 1.5) -> float:
+    """The angle between the first ``reach`` metres of two polylines from the same start."""
+    def heading(p):
+        d = np.hypot(*(p - p[0]).T)
+        q = p[min(len(p) - 1, int(np.searchsorted(d, reach)))] - p[0]
+        return math.atan2(q[1], q[0])
+    t = heading(a) - heading(b)
+    return abs(math.atan2(math.sin(t), math.cos(t)))
 
 
 def _resample(points: np.ndarray, spacing: float = 0.1) -> np.ndarray:
