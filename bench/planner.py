@@ -67,8 +67,8 @@ def measure(cycles: int) -> dict[str, np.ndarray]:
     return {"full": np.array(full), "scoring": np.array(scoring), "route": np.array(route)}
 
 
-def _line(label: str, v: np.ndarray) -> str:
-    return f"{label} p50 {np.percentile(v, 50):5.2f} ms, p99 {np.percentile(v, 99):5.2f} ms"
+def _line(v: np.ndarray) -> str:
+    return f"p50 {np.percentile(v, 50):5.2f} ms, p99 {np.percentile(v, 99):5.2f} ms"
 
 
 def main() -> int:
@@ -88,8 +88,8 @@ def main() -> int:
     for name, label in (("full", "control cycle (fuse + points + score + command)"),
                         ("scoring", "score + command alone"),
                         ("route", "cycle with a route search (2 Hz)")):
-        print(f"  {label:<48} quiet {_line('', quiet[name])} | busy neighbour "
-              f"{_line('', loaded[name])}")
+        print(f"  {label:<48} quiet  {_line(quiet[name])} | busy neighbour  "
+              f"{_line(loaded[name])}")
     print("  target: control cycle p99 <= 10 ms with a busy neighbour")
     return 0
 

@@ -60,6 +60,12 @@ def test_file_then_environment(tmp_path):
     ("[lidar]\nrate = 3\n", "lidar: unknown section"),
     ("terrain = 3\n", "terrain: must be a table"),
     ("[camera\n", "not valid TOML"),
+    # every service section is validated when the config loads, in every command
+    ("[terrain]\nthreads = 0\n", "terrain.threads: Input should be greater"),
+    ("[planner]\nmax_sped = 0.5\n", "planner.max_sped: Extra inputs are not permitted"),
+    ("[estimator]\nwindow = 'big'\n", "estimator.window"),
+    ("[recorder]\nqueue_mb = -1\n", "recorder.queue_mb"),
+    ("[sim]\nspeed = 2\n", "sim: unknown section"),
 ])
 def test_bad_config_is_refused_with_the_field_path(tmp_path, text, needle):
     p = write(tmp_path, text)
@@ -80,22 +86,6 @@ def test_bad_service_section(tmp_path):
         cfg.section("terrain", TerrainSection, env={})
     with pytest.raises(ConfigError, match="RCA_TERRAIN_THREADS"):
         load_config(env={}).section("terrain", TerrainSection, env={"RCA_TERRAIN_THREADS": "x"})
-
-
-@pytest.mark.parametrize("text, needle", [
-    ("[terrain]\nthreads = 0\n", "terrain.threads: Input should be greater"),
-    ("[planner]\nmax_sped = 0.5\n", "planner.max_sped: Extra inputs are not permitted"),
-    ("[estimator]\nwindow = 'big'\n", "estimator.window"),
-    ("[recorder]\nqueue_mb = -1\n", "recorder.queue_mb"),
-    ("[sim]\nspeed = 2\n", "sim: unknown section"),
-])
-def test_every_section_is_validated_when_the_config_loads(tmp_path, text, needle):
-    """A typo in any section is refused by every command, not only by the service that
-    reads it."""
-    p = write(tmp_path, text)
-    with pytest.raises(ConfigError) as err:
-        load_config(p, env={})
-    assert needle in str(err.value) and str(p) in str(err.value)
 
 
 def test_a_section_from_the_environment_is_validated_at_load():

@@ -23,8 +23,6 @@ DEFAULT_CONFIG = "config/wheelchair.toml"
 def eval_config(path: str | None, models: str | None):
     """The config the evaluated stack is built from, with ``--models`` over its
     ``[terrain.models]``."""
-    import os
-
     from shared.config import load_config
 
     if path is None and not os.environ.get("RCA_CONFIG") and Path(DEFAULT_CONFIG).is_file():
