@@ -2,6 +2,8 @@
 
 For each payload kind it runs, in the same run and over the same loopback link:
 - ``raw``: ``session.put`` of pre-encoded bytes, and a subscriber callback that copies them out;
+- ``raw-shm`` (images): the same bytes written into a zenoh shared-memory buffer and put,
+  the least a Python publisher can do (one copy each side);
 - ``typed``: ``Publisher.put(model)`` and ``Bus.subscribe`` (decode on the dispatcher thread).
 Throughput is a burst sent as fast as the link takes it; latency is measured on
 a paced stream, from the sender's monotonic clock (carried in the stamp) to the
@@ -13,6 +15,7 @@ receiver's handler.  CLOCK_MONOTONIC is shared by processes on one machine.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import signal
@@ -114,9 +117,11 @@ def send(bus: Bus, kind: str, mode: str, count: int, rate: float | None) -> None
         msg = make_message(kind, 0)
     else:
         import zenoh
+        import zenoh.shm
         zpub = bus.session.declare_publisher(bus.keys[name],
                                              congestion_control=zenoh.CongestionControl.BLOCK)
         template = bytearray(encode(make_message(kind, 0)))
+        pool = _raw_pool() if mode == "raw-shm" else None
     period = 1.0 / rate if rate else 0.0
     start = time.monotonic()
     for i in range(count):
@@ -130,11 +135,23 @@ def send(bus: Bus, kind: str, mode: str, count: int, rate: float | None) -> None
             pub.put(msg)
         else:
             template[:8] = now.to_bytes(8, "little")  # raw: the stamp rides in the first bytes
-            zpub.put(bytes(template))
+            if pool is None:
+                zpub.put(bytes(template))
+            else:
+                buf = pool.alloc(len(template), zenoh.shm.BlockOn(zenoh.shm.GarbageCollect()))
+                buf[:] = template
+                zpub.put(buf)
     if mode != "typed":
         zpub.undeclare()
     else:
         pub.undeclare()
+
+
+@functools.cache
+def _raw_pool():
+    """One pool for the whole run: buffers still on their way die with their pool."""
+    import zenoh.shm
+    return zenoh.shm.ShmProvider.default_backend(64 << 20)
 
 
 def run_case(bus: Bus, endpoint: str, kind: str, mode: str, count: int, rate: float | None):
@@ -192,32 +209,36 @@ def main() -> int:
           f"{' through rca router' if router else ''}, {os.cpu_count()} cores")
     results = {}
     ok = True
-    with Bus(cfg, "bench-sender", stats=False) as bus:
-        for kind, (_topic, burst, paced, rate) in KINDS.items():
-            if args.quick:
-                burst, paced, rate = QUICK[kind]
-            for mode in ("raw", "typed"):
-                thr = run_case(bus, endpoint, kind, mode, burst, None)
-                lat = run_case(bus, endpoint, kind, mode, paced, rate)
-                ok &= thr["received"] == burst and lat["received"] == paced
-                results[(kind, mode)] = {
-                    "msgs_per_s": (thr["received"] - 1) / thr["span_s"] if thr["span_s"] else 0.0,
-                    "p50": pct(lat["latency_ms"], 50), "p99": pct(lat["latency_ms"], 99),
-                    "lost": burst - thr["received"] + paced - lat["received"]}
-    if router is not None:
-        router.send_signal(signal.SIGTERM)
-        ok &= router.wait(timeout=5) == 0
+    try:
+        with Bus(cfg, "bench-sender", stats=False) as bus:
+            for kind, (_topic, burst, paced, rate) in KINDS.items():
+                if args.quick:
+                    burst, paced, rate = QUICK[kind]
+                for mode in ("raw", "raw-shm", "typed") if kind == "image" else ("raw", "typed"):
+                    thr = run_case(bus, endpoint, kind, mode, burst, None)
+                    lat = run_case(bus, endpoint, kind, mode, paced, rate)
+                    ok &= thr["received"] == burst and lat["received"] == paced
+                    span = thr["span_s"]
+                    results[(kind, mode)] = {
+                        "msgs_per_s": (thr["received"] - 1) / span if span else 0.0,
+                        "p50": pct(lat["latency_ms"], 50), "p99": pct(lat["latency_ms"], 99),
+                        "lost": burst - thr["received"] + paced - lat["received"]}
+    finally:
+        if router is not None:
+            router.send_signal(signal.SIGTERM)
+            ok &= router.wait(timeout=5) == 0
 
-    print(f"{'kind':<6} {'mode':<6} {'msgs/s':>10} {'p50 ms':>9} {'p99 ms':>9} {'lost':>5}")
+    print(f"{'kind':<6} {'mode':<8} {'msgs/s':>10} {'p50 ms':>9} {'p99 ms':>9} {'lost':>5}")
     for (kind, mode), r in results.items():
-        print(f"{kind:<6} {mode:<6} {r['msgs_per_s']:>10.0f} {r['p50']:>9.3f} {r['p99']:>9.3f} "
+        print(f"{kind:<6} {mode:<8} {r['msgs_per_s']:>10.0f} {r['p50']:>9.3f} {r['p99']:>9.3f} "
               f"{r['lost']:>5}")
-    for kind in KINDS:
-        raw, typed = results[(kind, "raw")], results[(kind, "typed")]
-        print(f"{kind}: typed/raw latency p50 {typed['p50'] / raw['p50']:.2f}x, "
-              f"p99 {typed['p99'] / raw['p99']:.2f}x; "
-              f"throughput {typed['msgs_per_s'] / raw['msgs_per_s']:.2f}x of raw")
-    print(f"targets: image latency within 1.3x of raw; >= 20000 IMU msgs/s typed "
+    for kind, mode in results:
+        if mode != "typed":
+            raw, typed = results[(kind, mode)], results[(kind, "typed")]
+            print(f"{kind} typed/{mode}: p50 {typed['p50'] / raw['p50']:.2f}x, "
+                  f"p99 {typed['p99'] / raw['p99']:.2f}x; "
+                  f"throughput {typed['msgs_per_s'] / raw['msgs_per_s']:.2f}x")
+    print(f"targets: image typed/raw <= 1.10x p50, <= 1.30x p99; >= 20000 IMU msgs/s typed "
           f"(got {results[('imu', 'typed')]['msgs_per_s']:.0f})")
     return 0 if ok else 1
 

@@ -29,7 +29,7 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from shared import messages as m
-from shared.codec import DecodeError, decode, encode
+from shared.codec import DecodeError, decode, encode, encode_parts
 from shared.config import VehicleConfig
 from shared.keys import Keys, model_of, request_of, topic
 
@@ -41,6 +41,7 @@ KEEP_SLACK = 100        # a keep=N inbox may hold this many times limits.inbox_m
 PRIORITY = {"real_time": zenoh.Priority.REAL_TIME, "data_high": zenoh.Priority.DATA_HIGH,
             "data": zenoh.Priority.DATA}
 _LATENCY_SAMPLES = 4096
+SHM_MIN_BYTES = 64 * 1024    # payloads from this size are written into shared memory
 
 
 class RequestError(RuntimeError):
@@ -277,9 +278,9 @@ class Publisher(Generic[M]):
         with self._lock:
             msg.header.seq = self._seq
             self._seq += 1
-            payload = encode(msg)
+            payload, size = self._bus._payload(encode_parts(msg))
             self._zpub.put(payload)
-        self._bus._count(self.name, msgs_out=1, bytes_out=len(payload), stamp=msg.header.stamp)
+        self._bus._count(self.name, msgs_out=1, bytes_out=size, stamp=msg.header.stamp)
 
     def put_raw(self, payload: bytes, stamp: int = 0) -> None:
         """Send bytes as they are (replay of recorded messages)."""
@@ -347,6 +348,8 @@ class Bus:
         self._extra_dispatchers: list[_Dispatcher] = []
         self._urgent_dispatcher: _Dispatcher | None = None
         self._gate = stats          # services gate their inputs on a clock per key
+        self._shm: Any = None       # the shared-memory pool, made at the first large put
+        self._shm_lock = threading.Lock()
         self._closed = False
         from shared.security import SecurityError
         try:
@@ -381,6 +384,43 @@ class Bus:
         pub = Publisher(self, name, model_of(name), zpub)
         self._publishers.append(pub)
         return pub
+
+    def _payload(self, parts: list) -> tuple[Any, int]:
+        """What to put for a payload in ``parts`` (``encode_parts``), and its size: a large
+        one is written straight into a buffer of this process's shared-memory pool, which
+        zenoh hands to subscribers on this host without a copy (and sends over the network
+        to others); a small one, or one the pool has no room for, as bytes."""
+        size = sum(len(p) for p in parts)
+        if size >= SHM_MIN_BYTES and self.cfg.zenoh.shared_memory:
+            buf = self._shm_alloc(size)
+            if buf is not None:
+                pos = 0
+                for part in parts:       # the buffer takes bytes only (zenoh-python 1.10)
+                    buf[pos:pos + len(part)] = part if isinstance(part, bytes) else bytes(part)
+                    pos += len(part)
+                return buf, size
+        return (parts[0] if len(parts) == 1 else b"".join(parts)), size
+
+    def _shm_alloc(self, size: int) -> Any:
+        import zenoh.shm
+
+        with self._shm_lock:
+            if self._shm is None:
+                try:
+                    self._shm = zenoh.shm.ShmProvider.default_backend(
+                        self.cfg.zenoh.shared_memory_pool)
+                except zenoh.ZError as exc:     # no /dev/shm, or not that much of it
+                    log.warning("no shared memory pool (%s): large messages go through the "
+                                "socket", exc)
+                    self._shm = False
+            if self._shm is False:
+                return None
+            try:     # buffers the subscribers have let go of are reclaimed when it is full
+                return self._shm.alloc(size, zenoh.shm.GarbageCollect())
+            except zenoh.ZError as exc:         # full: the subscribers still hold them all
+                self._errors.warning("shm", f"shared memory pool: {exc}: {size} bytes go "
+                                     f"through the socket")
+                return None
 
     # --- subscribing ----------------------------------------------------------------------
 

@@ -65,6 +65,9 @@ class ZenohSettings(Section):
     #: large payloads to a process on the same host go through shared memory instead of
     #: the socket (zenoh's transport optimisation; elsewhere the network, transparently)
     shared_memory: bool = True
+    #: bytes of the pool a process writes its large messages into (images, clouds); a
+    #: message that finds it full (subscribers still hold them) goes through the socket
+    shared_memory_pool: int = Field(default=64 << 20, ge=1 << 20)
     #: the certificate directory of ``rca certs init``: set, every link is TLS with this
     #: process's certificate (mTLS), and a router applies the access rules
     certs: str | None = None

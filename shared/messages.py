@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from shared.ndarray import NDArray
+from shared.ndarray import Blob, NDArray
 
 Stamp = int  # nanoseconds
 
@@ -115,7 +115,7 @@ class Image(Stamped):
     height: int = Field(gt=0)
     width: int = Field(gt=0)
     encoding: Literal["rgb8", "bgr8", "mono8", "jpeg"]
-    data: bytes
+    data: Blob
 
     @model_validator(mode="after")
     def _size(self):
@@ -124,7 +124,7 @@ class Image(Stamped):
             if len(self.data) != expected:
                 raise ValueError(f"{self.encoding} image {self.width}x{self.height} needs "
                                  f"{expected} bytes, data has {len(self.data)}")
-        elif not self.data.startswith(b"\xff\xd8"):
+        elif self.data[:2] != b"\xff\xd8":
             raise ValueError("jpeg data does not start with a JPEG marker")
         return self
 

@@ -1,8 +1,10 @@
-"""numpy arrays as pydantic fields, carried on the wire as ``{dtype, shape, data}``.
+"""Binary pydantic fields: numpy arrays carried on the wire as ``{dtype, shape, data}``,
+and byte strings (:data:`Blob`).
 
 ``data`` is the array's C-order bytes, little-endian.  Decoding is zero-copy
-(``np.frombuffer``), so a decoded array is read-only; copy it to modify it.
-A field can pin the dtype and the shape (``None`` for a free dimension)::
+(``np.frombuffer`` on the received payload, see ``shared.codec.unpack``), so a decoded
+array is read-only; copy it to modify it.  A field can pin the dtype and the shape
+(``None`` for a free dimension)::
 
     k: NDArray["float64", (3, 3)]
     points: NDArray["float32", (None, 3)]
@@ -10,7 +12,7 @@ A field can pin the dtype and the shape (``None`` for a free dimension)::
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 from pydantic import GetCoreSchemaHandler, GetJsonSchemaHandler
@@ -118,6 +120,30 @@ class _NDArray:
         shape = params[1] if len(params) > 1 else None
         from typing import Annotated
         return Annotated[np.ndarray, _NDArraySpec(dtype, tuple(shape) if shape is not None else None)]
+
+
+class _BlobSpec:
+    @staticmethod
+    def validate(value: Any) -> bytes | memoryview:
+        if isinstance(value, bytes):
+            return value
+        if isinstance(value, memoryview) and value.readonly and value.c_contiguous \
+                and value.itemsize == 1:
+            return value
+        raise PydanticCustomError("blob_type", "expected bytes, got {got}",
+                                  {"got": type(value).__name__})
+
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler):
+        return core_schema.no_info_plain_validator_function(self.validate)
+
+    def __get_pydantic_json_schema__(self, schema: Any, handler: GetJsonSchemaHandler):
+        return {"type": "string", "format": "binary"}
+
+
+#: A byte string field: ``bytes``, or after decoding a large payload a read-only
+#: ``memoryview`` of it (no copy; it keeps the payload alive while held).  Use it as a
+#: buffer (``np.frombuffer``, ``cv2.imdecode``, ``len``, slicing); ``bytes(x)`` copies.
+Blob = Annotated[bytes | memoryview, _BlobSpec()]
 
 
 if TYPE_CHECKING:      # the dtype and shape are data, not types: a checker sees any array

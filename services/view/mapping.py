@@ -69,13 +69,13 @@ class FoxgloveMapping:
                 msg = _as_jpeg(msg)
             if msg.encoding == "jpeg":
                 self._channel(key, fc.CompressedImageChannel).log(fm.CompressedImage(
-                    timestamp=stamp, frame_id=msg.header.frame_id, data=msg.data, format="jpeg"),
-                    log_time=log_time)
+                    timestamp=stamp, frame_id=msg.header.frame_id, data=bytes(msg.data),
+                    format="jpeg"), log_time=log_time)
             else:
                 step = msg.width * m.IMAGE_CHANNELS[msg.encoding]
                 self._channel(key, fc.RawImageChannel).log(fm.RawImage(
                     timestamp=stamp, frame_id=msg.header.frame_id, width=msg.width,
-                    height=msg.height, encoding=msg.encoding, step=step, data=msg.data),
+                    height=msg.height, encoding=msg.encoding, step=step, data=bytes(msg.data)),
                     log_time=log_time)
         elif isinstance(msg, m.Costmap):
             rows, cols = msg.cost.shape
