@@ -15,6 +15,7 @@ x-rca-service: &rca-service
   restart: unless-stopped
   depends_on:
     - zenohd
+  ipc: "service:zenohd"           # zenohd's /dev/shm: images go through shared memory
   environment:
     RCA_ZENOH_CONNECT: tls/zenohd:7448
     RCA_ZENOH_CERTS: /certs
@@ -31,6 +32,10 @@ services:
     image: eclipse/zenoh:1.10.2
     restart: unless-stopped
     command: ["-c", "/app/config/zenoh/router-secure.json5"]
+    # one /dev/shm for the stack (the services join it): a large message to a process of
+    # this host is handed over in shared memory, not copied through the router's sockets
+    ipc: shareable
+    shm_size: 512m
     volumes:
       - ./config:/app/config:ro
       - ./certs:/certs:ro

@@ -389,7 +389,8 @@ class Bus:
         """What to put for a payload in ``parts`` (``encode_parts``), and its size: a large
         one is written straight into a buffer of this process's shared-memory pool, which
         zenoh hands to subscribers on this host without a copy (and sends over the network
-        to others); a small one, or one the pool has no room for, as bytes."""
+        to others); a small one, or one the pool has no room for, as bytes (which zenoh
+        copies into shared memory of its own where it can)."""
         size = sum(len(p) for p in parts)
         if size >= SHM_MIN_BYTES and self.cfg.zenoh.shared_memory:
             buf = self._shm_alloc(size)
@@ -419,7 +420,7 @@ class Bus:
                 return self._shm.alloc(size, zenoh.shm.GarbageCollect())
             except zenoh.ZError as exc:         # full: the subscribers still hold them all
                 self._errors.warning("shm", f"shared memory pool: {exc}: {size} bytes go "
-                                     f"through the socket")
+                                     f"as bytes")
                 return None
 
     # --- subscribing ----------------------------------------------------------------------

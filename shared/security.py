@@ -188,10 +188,12 @@ def acl() -> dict[str, Any]:
 
 
 def router_config(directory: str | Path, listen: list[str], check: bool = True) -> dict[str, Any]:
-    """A whole zenohd config: TLS with mTLS on ``listen``, the access rules, no scouting."""
+    """A whole zenohd config: TLS with mTLS on ``listen``, the access rules, no scouting,
+    shared memory passed on between clients of this host."""
     return {"mode": "router", "listen": {"endpoints": listen},
             "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tls": router_tls(directory, check)}},
+            "transport": {"link": {"tls": router_tls(directory, check)},
+                          "shared_memory": {"enabled": True}},
             "access_control": acl()}
 
 

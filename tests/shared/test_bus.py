@@ -371,3 +371,46 @@ def test_large_payloads_to_the_same_host_go_through_shared_memory(endpoint, shar
     finally:
         for b in (sub_bus, pub_bus, router):
             b.close()
+
+
+def shm_trio(endpoint, sender: dict, receiver: dict):
+    """A router (shared memory on) and two clients, ``[zenoh]`` settings each."""
+    cfg = loopback_config(listen=endpoint, mode="peer")
+    router = Bus(cfg, "router", mode="router", stats=False)
+    buses = []
+    for name, settings in (("sender", sender), ("receiver", receiver)):
+        c = loopback_config(connect=endpoint, mode="client")
+        for k, v in settings.items():
+            setattr(c.zenoh, k, v)
+        buses.append(Bus(c, name, stats=False))
+    return router, *buses
+
+
+@pytest.mark.parametrize("case", ["pool too small", "receiver without shared memory"])
+def test_large_payloads_fall_back(endpoint, case, caplog):
+    """A message the sender's pool has no room for goes as bytes (said once in the log);
+    one to a process that cannot map shared memory (another host, another container)
+    through the socket.  Either way it arrives whole."""
+    sender = {"shared_memory_pool": 1 << 20} if case == "pool too small" else {}
+    receiver = {"shared_memory": False} if case != "pool too small" else {}
+    router, pub_bus, sub_bus = shm_trio(endpoint, sender, receiver)
+    try:
+        seen, typed = [], []
+        sub_bus._declared.append(sub_bus.session.declare_subscriber(
+            sub_bus.keys["sensors/camera/image"],
+            lambda s: seen.append(s.payload.as_shm() is not None)))
+        sub_bus.subscribe("sensors/camera/image", typed.append)
+        pub = pub_bus.publisher("sensors/camera/image", block=True)
+        assert wait_until(lambda: pub.matched, 5)
+        pixels = np.random.default_rng(1).integers(0, 255, (768, 1024, 3), np.uint8)  # 2.4 MB
+        for i in range(3):
+            pub.put(m.Image.from_array(m.Header(stamp=1 + i), pixels))
+        assert wait_until(lambda: len(seen) == 3 and len(typed) == 3, 10)
+        assert all(t.data == pixels.tobytes() for t in typed)
+        if case == "pool too small":
+            assert "shared memory pool: out of memory" in caplog.text
+        else:
+            assert not any(seen)
+    finally:
+        for b in (sub_bus, pub_bus, router):
+            b.close()

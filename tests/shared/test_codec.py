@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from shared import messages as m
-from shared.codec import DecodeError, decode, encode, unpack, validate
+from shared.codec import SPLICE_BYTES, DecodeError, decode, encode, encode_parts, unpack, validate
 from shared.keys import TOPICS
 from tests.strategies import for_type
 
@@ -26,6 +26,8 @@ def same(a, b) -> bool:
         return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
     if isinstance(a, list):
         return isinstance(b, list) and len(a) == len(b) and all(map(same, a, b))
+    if isinstance(a, memoryview) or isinstance(b, memoryview):   # a received Blob
+        return bytes(a) == bytes(b)
     if isinstance(a, np.ndarray):
         return (isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
                 and a.tobytes() == b.tobytes())
@@ -59,6 +61,80 @@ def test_large_bytes_are_spliced_into_standard_msgpack():
     plain = msgpack.unpackb(payload)  # any msgpack reader gets the same map
     assert plain["data"] == pixels.tobytes() and plain["width"] == 640
     assert np.array_equal(decode(m.Image, payload).to_rgb(), pixels)
+
+
+def as_plain(obj):
+    """A decoded tree with its views copied out, as msgpack itself decodes it."""
+    if isinstance(obj, dict):
+        return {k: as_plain(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [as_plain(v) for v in obj]
+    return bytes(obj) if isinstance(obj, memoryview) else obj
+
+
+def views_of(obj) -> list[memoryview]:
+    if isinstance(obj, dict):
+        return [v for x in obj.values() for v in views_of(x)]
+    if isinstance(obj, list):
+        return [v for x in obj for v in views_of(x)]
+    return [obj] if isinstance(obj, memoryview) else []
+
+
+def test_large_bytes_decode_as_views_of_the_payload():
+    """The pixels of a received image are the payload's own bytes, read-only: no copy."""
+    pixels = np.random.default_rng(2).integers(0, 255, (480, 640, 3), np.uint8)
+    payload = encode(m.Image.from_array(m.Header(stamp=5), pixels))
+    img = decode(m.Image, payload, KEY)
+    assert isinstance(img.data, memoryview) and img.data.readonly
+    assert img.data.obj is payload and img.data == pixels.tobytes()
+    assert np.array_equal(img.to_rgb(), pixels)
+    with pytest.raises(TypeError):
+        img.data[0] = 1
+    # arrays too: a large cost grid is a read-only numpy view of the payload
+    cost = np.random.default_rng(3).random((200, 200), dtype=np.float32)
+    grid = decode(m.Costmap, encode(m.Costmap(header=m.Header(stamp=1), resolution=0.1,
+                                              origin_x=0, origin_y=0, cost=cost, backend="rca")))
+    assert np.array_equal(grid.cost, cost) and not grid.cost.flags.writeable
+    assert grid.cost.base is not None and not grid.cost.flags.owndata
+    # parts joined are the payload, the large data a part of its own (not copied)
+    parts = encode_parts(m.Image.from_array(m.Header(stamp=5), pixels))
+    assert b"".join(parts) == payload and any(len(p) == pixels.size for p in parts)
+
+
+LEAVES = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2 ** 63), 2 ** 64 - 1),
+    st.floats(allow_nan=False, width=32),
+    st.text(max_size=40), st.binary(max_size=300),
+    st.sampled_from([b"x" * SPLICE_BYTES, b"y" * 70_000, "z" * 70_000, b"w" * (SPLICE_BYTES - 1),
+                     "q" * 300, list(range(20)), {str(i): i for i in range(17)},
+                     msgpack.ExtType(5, b"e" * 300), msgpack.ExtType(1, b"1234"),
+                     msgpack.ExtType(2, b"e" * 20), msgpack.ExtType(3, b"E" * 70_000)]))
+TREES = st.recursive(LEAVES, lambda kids: st.lists(kids, max_size=5)
+                     | st.dictionaries(st.text(max_size=8), kids, max_size=5), max_leaves=25)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(tree=TREES, single_float=st.booleans())
+def test_large_byte_strings_anywhere_decode_as_msgpack_does(tree, single_float):
+    """Wherever they sit among every other msgpack type, byte strings from SPLICE_BYTES up
+    are views of the payload and everything decodes exactly as msgpack decodes it."""
+    payload = msgpack.packb({"doc": tree, "pad": b"p" * SPLICE_BYTES}, use_bin_type=True,
+                            use_single_float=single_float)
+    got = unpack(payload, KEY)
+    assert as_plain(got) == msgpack.unpackb(payload, raw=False)
+    views = views_of(got)
+    assert views and all(v.obj is payload and v.readonly and len(v) >= SPLICE_BYTES
+                         for v in views)
+    for bad in (payload[:-1], payload + b"\x00", payload[:SPLICE_BYTES]):
+        with pytest.raises(DecodeError):
+            unpack(bad, KEY)
+
+
+def test_many_items_decode_plainly():
+    """Past the walk's item budget the payload is decoded by msgpack as it is (copies)."""
+    payload = msgpack.packb({"a": list(range(5000)), "data": b"d" * SPLICE_BYTES})
+    got = unpack(payload, KEY)
+    assert got["a"] == list(range(5000)) and got["data"] == b"d" * SPLICE_BYTES
 
 
 def test_arrays_travel_as_dtype_shape_data():
@@ -167,6 +243,22 @@ def test_random_bytes_never_crash(payload):
             decode(model, payload, KEY)
         except DecodeError:
             pass
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_corrupted_large_payloads_never_crash(data):
+    """Corrupting the map around a large array: DecodeError or a valid model, never more."""
+    payload = bytearray(encode(m.Costmap(header=m.Header(stamp=3), resolution=0.1, origin_x=0,
+                                         origin_y=-4, cost=np.zeros((200, 100), np.float32),
+                                         backend="rca")))
+    head = payload.index(b"\xc6")
+    for _ in range(data.draw(st.integers(1, 5))):
+        payload[data.draw(st.integers(0, head + 5))] = data.draw(st.integers(0, 255))
+    try:
+        decode(m.Costmap, bytes(payload), KEY)
+    except DecodeError:
+        pass
 
 
 @settings(max_examples=300, deadline=None)
