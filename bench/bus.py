@@ -65,8 +65,10 @@ def bus_config(endpoints: dict):
     cfg.zenoh.connect = endpoints.get("connect", [])
     cfg.zenoh.listen = endpoints.get("listen", [])
     # the bench sends bursts far beyond what a vehicle's key carries: the inbox holds them all
-    # (a service's default bound, 1000 waiting messages per key, would drop the burst's head)
+    # (a service's default bounds, 1000 messages or 64 MB waiting per key, would drop the
+    # burst's head)
     cfg.limits.inbox_messages = 1_000_000
+    cfg.limits.inbox_bytes = 1 << 40
     return cfg
 
 

@@ -84,7 +84,8 @@ def main() -> int:
               f"p95 {np.percentile(lat, 95):6.1f} ms  max {lat.max():6.1f} ms", flush=True)
     a, b = results[args.backend], results["geometric"]
     print(f"ratio {args.backend}/geometric: p50 {np.median(a) / np.median(b):.2f}x  "
-          f"p95 {np.percentile(a, 95) / np.percentile(b, 95):.2f}x  (target p95 <= 100 ms)")
+          f"p95 {np.percentile(a, 95) / np.percentile(b, 95):.2f}x  (targets: p95 <= 100 ms; "
+          f"rca within 1.15x of geometric at p95)")
     return 0
 
 

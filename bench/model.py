@@ -1,0 +1,141 @@
+"""The shipped terrain models alone: onnxruntime's graph optimisation levels, and static
+int8 quantisation (``onnxruntime.quantization``) with what it does to the costs.
+
+Latency is one serving call (10 patches, what the service sends per frame).  The int8
+model is calibrated on camera views of the first session of a built dataset and judged
+on those of the others: the mean absolute change of the cost against the float model,
+and Spearman's rho of the mean cost per region against the region's measured roughness
+(rms vertical acceleration), float and int8 side by side.
+
+    python -m bench.model [--dataset models/work/dataset] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.terrain import contract
+from services.terrain.config import TerrainSettings
+
+BATCH = 10
+LEVELS = ("ORT_DISABLE_ALL", "ORT_ENABLE_BASIC", "ORT_ENABLE_EXTENDED", "ORT_ENABLE_ALL")
+
+
+def session(path: str, threads: int, level: str = "ORT_ENABLE_ALL"):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
+    opts.graph_optimization_level = getattr(ort.GraphOptimizationLevel, level)
+    return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+
+
+def latency(sess, x: np.ndarray, runs: int = 300) -> tuple[float, float]:
+    name = sess.get_inputs()[0].name
+    for _ in range(20):
+        sess.run(None, {name: x})
+    t = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        sess.run(None, {name: x})
+        t.append(time.perf_counter() - t0)
+    return float(np.percentile(t, 50) * 1e3), float(np.percentile(t, 99) * 1e3)
+
+
+def load_views(dataset: Path, model: contract.TerrainModel):
+    """Camera-view patches of the dataset as the model's input, with their session, region
+    and roughness."""
+    import csv
+
+    with open(dataset / "samples.csv") as f:
+        rows = list(csv.DictReader(f))
+    patches = np.load(dataset / "patches.npy", mmap_mode="r")
+    keep = [i for i, r in enumerate(rows) if r["view"] == "camera"]
+    x = np.asarray(patches[keep], np.float32) * (1.0 / 255.0)
+    if x.shape[1] != model.input_size:
+        raise SystemExit(f"{dataset}: patches are {x.shape[1]} px, the model takes "
+                         f"{model.input_size}")
+    x = ((x - model.mean) / model.std).transpose(0, 3, 1, 2).astype(np.float32)
+    pick = lambda col: np.array([rows[i][col] for i in keep])  # noqa: E731
+    return x, pick("session"), pick("region"), pick("rms_accel_z").astype(float)
+
+
+def costs(sess, x: np.ndarray, kind: str) -> np.ndarray:
+    out = "cost" if kind == "rca" else "logits"
+    return np.concatenate([sess.run([out], {"patches": x[i:i + 256]})[0]
+                           for i in range(0, len(x), 256)])
+
+
+def region_rho(cost: np.ndarray, region: np.ndarray, rough: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    names = sorted({r for r in region if r})
+    per = [(cost[region == r].mean(), rough[region == r].mean()) for r in names]
+    return float(spearmanr([p for p, _ in per], [a for _, a in per])[0])
+
+
+def quantize(path: str, calibration: np.ndarray, out: Path) -> Path:
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.batches = iter([{"patches": calibration[i:i + 32]}
+                                 for i in range(0, len(calibration), 32)])
+
+        def get_next(self):
+            return next(self.batches, None)
+
+    pre = out.with_suffix(".pre.onnx")
+    quant_pre_process(path, str(pre))
+    quantize_static(str(pre), str(out), Reader(), quant_format=QuantFormat.QDQ,
+                    per_channel=True)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", default="models/work/dataset",
+                        help="a built dataset (rca dataset build) for calibration and accuracy")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    dataset = Path(args.dataset)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-model-"))
+    print(f"bench/model: one call of {BATCH} patches, onnxruntime threads {args.threads}")
+    for kind, path in TerrainSettings().models.items():
+        model = contract.load(path, args.threads)
+        x = np.random.default_rng(0).standard_normal(
+            (BATCH, 3, model.input_size, model.input_size)).astype(np.float32)
+        for level in LEVELS:
+            p50, p99 = latency(session(path, args.threads, level), x)
+            print(f"  {path} {level:<20} p50 {p50:.3f} ms p99 {p99:.3f} ms")
+        if kind != "rca":
+            continue
+        if not (dataset / "patches.npy").is_file():
+            print(f"  int8: no dataset at {dataset} (rca dataset build): skipped")
+            continue
+        views, sessions, region, rough = load_views(dataset, model)
+        first = sessions == sessions[0]
+        calib, test = views[first][::4][:512], ~first
+        q = quantize(path, calib, tmp / "rca.int8.onnx")
+        qsess, fsess = session(str(q), args.threads), session(path, args.threads)
+        p50, p99 = latency(qsess, x)
+        print(f"  {path} int8 static (QDQ, per channel) p50 {p50:.3f} ms p99 {p99:.3f} ms, "
+              f"{q.stat().st_size} bytes")
+        f_cost = np.clip(costs(fsess, views[test], kind)[:, 0], 0, 1)
+        q_cost = np.clip(costs(qsess, views[test], kind)[:, 0], 0, 1)
+        print(f"  int8 against float on {int(test.sum())} held-out camera views: cost MAE "
+              f"{np.mean(np.abs(q_cost - f_cost)):.4f}, max {np.max(np.abs(q_cost - f_cost)):.4f}; "
+              f"region Spearman float {region_rho(f_cost, region[test], rough[test]):.3f}, "
+              f"int8 {region_rho(q_cost, region[test], rough[test]):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
