@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import textwrap
@@ -338,19 +339,20 @@ def test_sensor_clock_refuses_stamps_far_off_and_recovers_from_a_jump():
     assert not clock.accept(3600 * s, 2000.01)           # but not an hour
 
 
-@pytest.mark.parametrize("shared_memory", [True, False])
-def test_large_payloads_to_the_same_host_go_through_shared_memory(endpoint, shared_memory):
-    """``[zenoh] shared_memory`` (on by default): an image published to a subscriber on
-    this host arrives as a shared-memory buffer through the router, not through its socket;
-    off, through the socket.  Either way the typed message is the same."""
-    cfg = loopback_config(listen=endpoint, mode="peer")
-    cfg.zenoh.shared_memory = shared_memory
-    router = Bus(cfg, "router", mode="router", stats=False)
-    client_cfg = loopback_config(connect=endpoint, mode="client")
-    client_cfg.zenoh.shared_memory = shared_memory
-    pub_bus = Bus(client_cfg, "sender", stats=False)
-    sub_bus = Bus(client_cfg.model_copy(deep=True), "receiver", stats=False)
+@contextlib.contextmanager
+def image_link(endpoint, router: dict, sender: dict, receiver: dict):
+    """A router and two clients with these ``[zenoh]`` settings each, an image publisher on
+    one and on the other a typed subscription and a raw one that notes whether each
+    sample came as shared memory: yields (publisher, shared memory seen, typed)."""
+    buses = []
     try:
+        for name, settings in (("router", router), ("sender", sender), ("receiver", receiver)):
+            c = loopback_config(listen=endpoint, mode="peer") if name == "router" else \
+                loopback_config(connect=endpoint, mode="client")
+            for k, v in settings.items():
+                setattr(c.zenoh, k, v)
+            buses.append(Bus(c, name, mode="router" if name == "router" else None, stats=False))
+        _, pub_bus, sub_bus = buses
         seen, typed = [], []
         sub_bus._declared.append(sub_bus.session.declare_subscriber(
             sub_bus.keys["sensors/camera/image"],
@@ -358,6 +360,19 @@ def test_large_payloads_to_the_same_host_go_through_shared_memory(endpoint, shar
         sub_bus.subscribe("sensors/camera/image", typed.append)
         pub = pub_bus.publisher("sensors/camera/image", block=True)
         assert wait_until(lambda: pub.matched, 5)
+        yield pub, seen, typed
+    finally:
+        for b in reversed(buses):
+            b.close()
+
+
+@pytest.mark.parametrize("shared_memory", [True, False])
+def test_large_payloads_to_the_same_host_go_through_shared_memory(endpoint, shared_memory):
+    """``[zenoh] shared_memory`` (on by default): an image published to a subscriber on
+    this host arrives as a shared-memory buffer through the router, not through its socket;
+    off, through the socket.  Either way the typed message is the same."""
+    on = {"shared_memory": shared_memory}
+    with image_link(endpoint, on, on, on) as (pub, seen, typed):
         pixels = np.random.default_rng(0).integers(0, 255, (480, 640, 3), np.uint8)
         # the first ones may go by socket while the shared segment is set up (longer on a
         # loaded machine): send until one comes through shared memory, at most 20
@@ -368,22 +383,6 @@ def test_large_payloads_to_the_same_host_go_through_shared_memory(endpoint, shar
                 break
         assert seen[-1] if shared_memory else not any(seen)
         assert typed[-1].data == pixels.tobytes()
-    finally:
-        for b in (sub_bus, pub_bus, router):
-            b.close()
-
-
-def shm_trio(endpoint, sender: dict, receiver: dict):
-    """A router (shared memory on) and two clients, ``[zenoh]`` settings each."""
-    cfg = loopback_config(listen=endpoint, mode="peer")
-    router = Bus(cfg, "router", mode="router", stats=False)
-    buses = []
-    for name, settings in (("sender", sender), ("receiver", receiver)):
-        c = loopback_config(connect=endpoint, mode="client")
-        for k, v in settings.items():
-            setattr(c.zenoh, k, v)
-        buses.append(Bus(c, name, stats=False))
-    return router, *buses
 
 
 @pytest.mark.parametrize("case", ["pool too small", "receiver without shared memory"])
@@ -393,15 +392,7 @@ def test_large_payloads_fall_back(endpoint, case, caplog):
     through the socket.  Either way it arrives whole."""
     sender = {"shared_memory_pool": 1 << 20} if case == "pool too small" else {}
     receiver = {"shared_memory": False} if case != "pool too small" else {}
-    router, pub_bus, sub_bus = shm_trio(endpoint, sender, receiver)
-    try:
-        seen, typed = [], []
-        sub_bus._declared.append(sub_bus.session.declare_subscriber(
-            sub_bus.keys["sensors/camera/image"],
-            lambda s: seen.append(s.payload.as_shm() is not None)))
-        sub_bus.subscribe("sensors/camera/image", typed.append)
-        pub = pub_bus.publisher("sensors/camera/image", block=True)
-        assert wait_until(lambda: pub.matched, 5)
+    with image_link(endpoint, {}, sender, receiver) as (pub, seen, typed):
         pixels = np.random.default_rng(1).integers(0, 255, (768, 1024, 3), np.uint8)  # 2.4 MB
         for i in range(3):
             pub.put(m.Image.from_array(m.Header(stamp=1 + i), pixels))
@@ -411,6 +402,3 @@ def test_large_payloads_fall_back(endpoint, case, caplog):
             assert "shared memory pool: out of memory" in caplog.text
         else:
             assert not any(seen)
-    finally:
-        for b in (sub_bus, pub_bus, router):
-            b.close()

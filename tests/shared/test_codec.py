@@ -245,31 +245,18 @@ def test_random_bytes_never_crash(payload):
             pass
 
 
+@pytest.mark.parametrize("shape", [(3, 4), (200, 100)], ids=["small", "large array"])
 @settings(max_examples=300, deadline=None)
-@given(st.data())
-def test_corrupted_large_payloads_never_crash(data):
-    """Corrupting the map around a large array: DecodeError or a valid model, never more."""
+@given(data=st.data())
+def test_corrupted_valid_payloads_never_crash(shape, data):
+    """DecodeError or a valid model, never more; a large array's payload is corrupted in
+    the map around the array (what the walk over its items reads)."""
     payload = bytearray(encode(m.Costmap(header=m.Header(stamp=3), resolution=0.1, origin_x=0,
-                                         origin_y=-4, cost=np.zeros((200, 100), np.float32),
+                                         origin_y=-4, cost=np.zeros(shape, np.float32),
                                          backend="rca")))
-    head = payload.index(b"\xc6")
+    end = payload.index(b"\xc6") + 5 if len(payload) >= SPLICE_BYTES else len(payload) - 1
     for _ in range(data.draw(st.integers(1, 5))):
-        payload[data.draw(st.integers(0, head + 5))] = data.draw(st.integers(0, 255))
-    try:
-        decode(m.Costmap, bytes(payload), KEY)
-    except DecodeError:
-        pass
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.data())
-def test_corrupted_valid_payloads_never_crash(data):
-    payload = bytearray(encode(m.Costmap(header=m.Header(stamp=3), resolution=0.1, origin_x=0,
-                                         origin_y=-4, cost=np.zeros((3, 4), np.float32),
-                                         backend="rca")))
-    for _ in range(data.draw(st.integers(1, 5))):
-        i = data.draw(st.integers(0, len(payload) - 1))
-        payload[i] = data.draw(st.integers(0, 255))
+        payload[data.draw(st.integers(0, end))] = data.draw(st.integers(0, 255))
     try:
         decode(m.Costmap, bytes(payload), KEY)
     except DecodeError:
