@@ -74,6 +74,9 @@ def _open(path: str, data: bytes, threads: int):
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
+    # all graph optimisations (onnxruntime's default, said here): the layout ones halve a
+    # serving call of the shipped models, 1.3 -> 0.6 ms (python -m bench.model)
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     try:
         return ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
     except Exception as exc:
