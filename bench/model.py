@@ -66,10 +66,10 @@ def load_views(dataset: Path, model: contract.TerrainModel):
     return x, pick("session"), pick("region"), pick("rms_accel_z").astype(float)
 
 
-def costs(sess, x: np.ndarray, kind: str) -> np.ndarray:
-    out = "cost" if kind == "rca" else "logits"
-    return np.concatenate([sess.run([out], {"patches": x[i:i + 256]})[0]
-                           for i in range(0, len(x), 256)])
+def costs(sess, x: np.ndarray) -> np.ndarray:
+    """An rca model's costs of many patches, in [0, 1]."""
+    return np.clip(np.concatenate([sess.run(["cost"], {"patches": x[i:i + 256]})[0][:, 0]
+                                   for i in range(0, len(x), 256)]), 0, 1)
 
 
 def region_rho(cost: np.ndarray, region: np.ndarray, rough: np.ndarray) -> float:
@@ -128,8 +128,7 @@ def main() -> int:
         p50, p99 = latency(qsess, x)
         print(f"  {path} int8 static (QDQ, per channel) p50 {p50:.3f} ms p99 {p99:.3f} ms, "
               f"{q.stat().st_size} bytes")
-        f_cost = np.clip(costs(fsess, views[test], kind)[:, 0], 0, 1)
-        q_cost = np.clip(costs(qsess, views[test], kind)[:, 0], 0, 1)
+        f_cost, q_cost = costs(fsess, views[test]), costs(qsess, views[test])
         print(f"  int8 against float on {int(test.sum())} held-out camera views: cost MAE "
               f"{np.mean(np.abs(q_cost - f_cost)):.4f}, max {np.max(np.abs(q_cost - f_cost)):.4f}; "
               f"region Spearman float {region_rho(f_cost, region[test], rough[test]):.3f}, "

@@ -400,7 +400,7 @@ class Bus:
                     buf[pos:pos + len(part)] = part if isinstance(part, bytes) else bytes(part)
                     pos += len(part)
                 return buf, size
-        return (parts[0] if len(parts) == 1 else b"".join(parts)), size
+        return b"".join(parts), size
 
     def _shm_alloc(self, size: int) -> Any:
         import zenoh.shm

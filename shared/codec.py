@@ -55,8 +55,7 @@ SPLICE_BYTES = 64 * 1024
 
 def encode(msg: Message) -> bytes:
     """The msgpack payload of a model (large byte strings copied once, see encode_parts)."""
-    parts = encode_parts(msg)
-    return parts[0] if len(parts) == 1 and isinstance(parts[0], bytes) else b"".join(parts)
+    return b"".join(encode_parts(msg))   # one part: that bytes object itself, no copy
 
 
 def encode_parts(msg: Message) -> list[bytes | memoryview]:

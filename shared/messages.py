@@ -143,6 +143,12 @@ class Image(Stamped):
             raise ValueError("JPEG encoding failed")
         return cls(header=header, height=h, width=w, encoding="jpeg", data=buf.tobytes())
 
+    def to_jpeg(self, quality: int = 80) -> Image:
+        """This image as JPEG (itself if it is one already)."""
+        if self.encoding == "jpeg":
+            return self
+        return Image.from_array(self.header, self.to_rgb(), "rgb8", jpeg_quality=quality)
+
     def to_rgb(self, reduce: int = 1) -> np.ndarray:
         """Pixels as an HxWx3 uint8 RGB array (decodes JPEG), ``reduce`` (1, 2, 4 or 8) times
         smaller on each side: JPEG is decoded at that scale (libjpeg's DCT scaling: only

@@ -49,6 +49,7 @@ from shared import messages as m
 from shared.config import Limits, VehicleConfig
 from shared.wiring import TIME_JUMP_NS, Input
 
+ESTOP_UNKNOWN = "estop state unknown"   # until the base answers base/estop
 KEEP_TURN = math.radians(3)   # a kept path may point this much worse than the best
 SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
 
@@ -108,7 +109,7 @@ class Smoother:
 class PlannerCore:
     INPUTS = {"goal": Input("on_goal"),
               "estop": Input("on_estop", urgent=True, ask="base/estop", unknown=m.EStop(
-                  header=m.Header(stamp=0), engaged=True, reason="estop state unknown")),
+                  header=m.Header(stamp=0), engaged=True, reason=ESTOP_UNKNOWN)),
               "sensors/points": Input("on_points", keep=1),
               "terrain/costmap": Input("on_costmap", keep=2), "state": Input("on_state")}
     OUTPUTS = ("cmd_vel", "planner/path", "planner/status")
@@ -167,7 +168,7 @@ class PlannerCore:
         """Engaged: stop at once (not at the next cycle), and say so; released: the next
         cycle drives again."""
         self.estop = msg.engaged
-        self.estop_reason = msg.reason if msg.engaged and msg.reason == "estop state unknown" \
+        self.estop_reason = msg.reason if msg.engaged and msg.reason == ESTOP_UNKNOWN \
             else "estop engaged"
         if not msg.engaged or self.state is None:
             return []

@@ -171,8 +171,7 @@ def comfort(c: m.Comfort):
 
 def compressed_image(img: m.Image, quality: int = 80):
     """``sensor_msgs/msg/CompressedImage`` (JPEG; a raw frame is encoded)."""
-    if img.encoding != "jpeg":
-        img = m.Image.from_array(img.header, img.to_rgb(), "rgb8", jpeg_quality=quality)
+    img = img.to_jpeg(quality)
     return _types()["sensor_msgs/msg/CompressedImage"](
         header=_header(img.header), format="jpeg", data=np.frombuffer(img.data, np.uint8))
 

@@ -65,8 +65,8 @@ class FoxgloveMapping:
         import foxglove.messages as fm
         stamp = _ts(msg.header.stamp)
         if isinstance(msg, m.Image):
-            if msg.encoding != "jpeg" and self.live:
-                msg = _as_jpeg(msg)
+            if self.live:
+                msg = msg.to_jpeg()
             if msg.encoding == "jpeg":
                 self._channel(key, fc.CompressedImageChannel).log(fm.CompressedImage(
                     timestamp=stamp, frame_id=msg.header.frame_id, data=bytes(msg.data),
@@ -90,12 +90,10 @@ class FoxgloveMapping:
                 data=np.ascontiguousarray(msg.cost, dtype="<f4").tobytes()), log_time=log_time)
         elif isinstance(msg, m.ImageCost):
             self._annotations(key, msg, stamp, log_time)
-            self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY),
-                                                    log_time=log_time)
+            self._json(key, msg, log_time)
         elif isinstance(msg, (m.Path, m.Goal)):
             self._scene(key, msg, stamp, log_time)
-            self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY),
-                                                    log_time=log_time)
+            self._json(key, msg, log_time)
         elif isinstance(msg, (m.Odometry, m.GroundTruth, m.VehicleState)):
             pose = msg.pose if not isinstance(msg, m.VehicleState) else \
                 m.Pose(position=msg.position, orientation=msg.orientation)
@@ -105,14 +103,19 @@ class FoxgloveMapping:
             if isinstance(msg, m.Odometry):
                 self._tf(stamp, msg.header.frame_id or "odom", msg.child_frame_id,
                          pose.position, pose.orientation, log_time)
-            self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY), log_time=log_time)
+            self._json(key, msg, log_time)
         else:
             if isinstance(msg, m.CameraInfo):
                 t = msg.camera_in_base
                 self._tf(stamp, "base_link", msg.header.frame_id or "camera_optical",
                          t.translation, t.rotation, log_time)
-            self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY), log_time=log_time)
+            self._json(key, msg, log_time)
         self.count += 1
+
+    def _json(self, key: str, msg: m.Message, log_time: int) -> None:
+        """The whole message as JSON on a channel named after its model."""
+        self._channel(key, None, type(msg)).log(jsonable(msg.model_dump(), MAX_JSON_ARRAY),
+                                                log_time=log_time)
 
     def _tf(self, stamp, parent: str, child: str, t: m.Vector3, q: m.Quaternion, log_time: int):
         import foxglove.channels as fc
@@ -163,8 +166,3 @@ class FoxgloveMapping:
                     color=fm.Color(r=1.0, g=0.8, b=0.0, a=0.6))])
         self._channel(key + "/scene", fc.SceneUpdateChannel).log(
             fm.SceneUpdate(entities=[entity]), log_time=log_time)
-
-
-def _as_jpeg(msg: m.Image, quality: int = 80) -> m.Image:
-    pixels = msg.to_rgb()
-    return m.Image.from_array(msg.header, pixels, "rgb8", jpeg_quality=quality)
