@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from shared import messages as m
 from shared.bus import Bus
 from shared.config import VehicleConfig, load_config
 
@@ -36,6 +37,12 @@ def wait_until(predicate, timeout: float = 5.0, period: float = 0.02) -> bool:
             return True
         time.sleep(period)
     return predicate()
+
+
+def key_stats(bus: Bus, key: str) -> m.KeyStats:
+    """``key``'s counters on ``bus`` so far; zeros before its first message, so that a
+    ``wait_until`` predicate is false, not an exception, until the key is counted."""
+    return bus.snapshot(1.0).keys.get(key, m.KeyStats())
 
 
 def read_until(stream, text: str, limit: int = 200) -> list[str]:

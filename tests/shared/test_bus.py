@@ -14,7 +14,7 @@ import pytest
 from shared import messages as m
 from shared.bus import Bus, RequestError
 from shared.codec import encode
-from tests.conftest import loopback_config, wait_until
+from tests.conftest import key_stats, loopback_config, wait_until
 
 IMU = "sensors/imu"
 
@@ -267,7 +267,7 @@ def test_a_flood_is_bounded_per_key_and_the_oldest_dropped(bus_pair):
     assert inside.wait(5)
     for i in range(1, 201):
         pub.put(imu(i))
-    assert wait_until(lambda: server.snapshot(1.0).keys[IMU].drops == 150)
+    assert wait_until(lambda: key_stats(server, IMU).drops == 150)
     release.set()
     assert wait_until(lambda: len(got) == 51)
     assert got == [0, *range(151, 201)]

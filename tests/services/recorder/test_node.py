@@ -15,11 +15,22 @@ from mcap.reader import make_reader
 from services.recorder.mcapio import read, read_metadata
 from services.tools.export import export_foxglove
 from shared import messages as m
-from shared.bus import Bus
+from shared.bus import Bus, RequestError
 from shared.codec import decode
-from tests.conftest import loopback_config, wait_until
+from tests.conftest import key_stats, loopback_config, wait_until
 
 RCA = [sys.executable, "-m", "services.cli"]
+
+
+def recorded(bus: Bus) -> int:
+    """How many messages the recorder says it wrote; 0 while it does not answer (a busy
+    recorder's reply can miss the query's timeout)."""
+    try:
+        return bus.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0))).messages
+    except RequestError:
+        return 0
+
+
 SIM_KEYS = ("sensors/imu", "odom", "sensors/points", "sensors/camera/image", "sim/ground_truth")
 
 
@@ -119,8 +130,7 @@ def test_kill_9_leaves_a_readable_file_with_bounded_loss(endpoint, tmp_path):
             stack.start("recorder", "recorder", "--out", str(tmp_path), "--autostart")
             assert wait_until(lambda: "recorder" in bus.alive(0.5), 20)
             stack.start("sim", "sim", "--scenario", "tour", "--speed", "2", "--jpeg", "80")
-            assert wait_until(lambda: bus.request("recorder/control", m.RecorderRequest(
-                header=m.Header(stamp=0))).messages > 3000, 60)
+            assert wait_until(lambda: recorded(bus) > 3000, 60)
             killed_at = time.time_ns()
             stack.stop("recorder", signal.SIGKILL)
     finally:
@@ -198,14 +208,13 @@ def test_a_stop_waits_for_the_batch_in_flight(bus_pair, tmp_path):
             client.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0),
                                                                  op="start"))
             assert wait_until(lambda: pub.matched, 10)
-            before = server.snapshot(1.0).keys.get(pattern, m.KeyStats()).msgs_in
+            before = key_stats(server, pattern).msgs_in
             for i in range(400):
                 pub.put(m.Imu(header=m.Header(stamp=session * 1_000_000 + i),
                               angular_velocity=m.Vector3(),
                               linear_acceleration=m.Vector3(z=9.81)))
             # all 400 reached the recorder; the writer may still hold the last batch
-            assert wait_until(lambda n=before + 400: server.snapshot(1.0).keys[pattern].msgs_in >= n,
-                              20)
+            assert wait_until(lambda n=before + 400: key_stats(server, pattern).msgs_in >= n, 20)
             reply = client.request("recorder/control", m.RecorderRequest(
                 header=m.Header(stamp=0), op="stop"))
             assert not reply.recording and reply.drops == {}

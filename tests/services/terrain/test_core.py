@@ -130,20 +130,37 @@ def test_geometric_backend_sees_a_curb(models):
 
 
 def test_a_swap_under_a_burst_loses_no_frame(models):
+    """A swap requested from another thread while frame 20 is inside the backend: frame 20
+    still comes from the old backend, every later frame from the new one, none is lost."""
     s = settings(models)
-    core = TerrainCore(s, CAM, make_backend("rca", s))
+    old = make_backend("rca", s)
+    core = TerrainCore(s, CAM, old)
     image = frame(lanes_frame("asphalt", "gravel"))
     new = make_backend("semantic", s)
-    out = []
-    swapper = threading.Timer(0.05, core.swap, args=(new,))
+    in_frame, swapped = threading.Event(), threading.Event()
+    serve = old.patch_costs
+
+    def patch_costs(pixels, grid):
+        if core.frames == 20:                 # frame 20 is being evaluated
+            in_frame.set()
+            assert swapped.wait(10), "the swap never came"
+        return serve(pixels, grid)
+
+    old.patch_costs = patch_costs
+
+    def swap():
+        assert in_frame.wait(10)
+        core.swap(new)
+        swapped.set()
+
+    swapper = threading.Thread(target=swap)
     swapper.start()
-    for i in range(60):
-        out.append(core.on_image(image.model_copy(update={"header": m.Header(stamp=i)})))
+    out = [core.on_image(image.model_copy(update={"header": m.Header(stamp=i)}))
+           for i in range(60)]
     swapper.join()
     names = [c.backend for _, c in out]
-    assert len(out) == 60 and [c.header.stamp for _, c in out] == list(range(60))
-    switch = names.index("semantic")
-    assert 0 < switch and names == ["rca"] * switch + ["semantic"] * (60 - switch)
+    assert [c.header.stamp for _, c in out] == list(range(60))
+    assert names == ["rca"] * 21 + ["semantic"] * 39
     assert all(ic.backend == c.backend for ic, c in out)
 
 
