@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 from shared.bus import Bus
 from shared.config import ConfigError, VehicleConfig, load_config
@@ -73,6 +73,22 @@ def setup_logging(level: str) -> None:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
+def stop_on_signal(stop: threading.Event, service: str) -> Callable[[int, Any], None]:
+    """A signal handler that sets ``stop``.  The handler runs on the main thread, which may be
+    inside ``stop.wait()`` holding the event's lock at that moment; ``set()`` there would
+    wait for that lock forever (a service that never exits on SIGTERM), so a short-lived
+    thread sets it once the lock is free."""
+
+    def set_stop(signum: int) -> None:
+        log.info("%s: %s, shutting down", service, signal.Signals(signum).name)
+        stop.set()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        threading.Thread(target=set_stop, args=(signum,), name="rca-signal", daemon=True).start()
+
+    return on_signal
+
+
 def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | None],
                 args: argparse.Namespace, *, mode: str | None = None,
                 default_listen: list[str] | None = None) -> int:
@@ -89,12 +105,8 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
         log.error("refusing to start %s: %s", service, exc)
         return 2
     stop = threading.Event()
-
-    def on_signal(signum, _frame):
-        log.info("%s: %s, shutting down", service, signal.Signals(signum).name)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, stop_on_signal(stop, service))
+                for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with Bus(cfg, service, mode=mode, wait_s=None, stop=stop) as bus:
             try:
