@@ -137,7 +137,8 @@ class Image(Stamped):
         if jpeg_quality is None:
             return cls(header=header, height=h, width=w, encoding=encoding, data=pixels.tobytes())
         import cv2
-        bgr = pixels[..., ::-1] if encoding == "rgb8" else pixels
+        # cvtColor, not a reversed view: imencode copies a negative-stride array slowly (4 ms)
+        bgr = cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR) if encoding == "rgb8" else pixels
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         if not ok:
             raise ValueError("JPEG encoding failed")

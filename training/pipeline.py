@@ -256,7 +256,7 @@ class Pipeline:
             {"cost": "traversal cost in [0, 1]", "spectrum": "predicted amplitude spectra, "
              "roll rate | pitch rate | accel z, 129 bins each"},
             self.ds.digest, _finite(metrics), asdict(s), self.commit,
-            **{"rca.cost_table": self.costs()["table"]})
+            **{"rca.cost_table": self.costs()["table"], "rca.grounds": self.ds.info["classes"]})
         results["rca"] = export(served, out / "rca.onnx", ["cost", "spectrum"],
                                 s.model.input_size, meta,
                                 self.inputs(s.model.input_size)[probe_rows])
@@ -268,7 +268,8 @@ class Pipeline:
                 "semantic", patch, s.semantic.input_size, self.mean, self.std,
                 {"logits": "terrain class scores"}, self.ds.digest, _finite(sm["metrics"]),
                 asdict(s), self.commit, **{"rca.classes": self.classes,
-                              "rca.class_costs": sm["metrics"]["class_costs"]})
+                              "rca.class_costs": sm["metrics"]["class_costs"],
+                              "rca.grounds": self.ds.info["classes"]})
             results["semantic"] = export(snet, out / "semantic.onnx", ["logits"],
                                          s.semantic.input_size, meta,
                                          self.inputs(s.semantic.input_size)[probe_rows])

@@ -41,16 +41,16 @@ def calibrate(cfg, out: str | None) -> int:
     import json
     from pathlib import Path
 
-    from services.sim.calibrate import as_json, calibrate, table
+    from services.sim.calibrate import as_json, calibrate, table, threshold_table, thresholds
 
-    feels = calibrate(cfg)
-    lines = table(feels)
+    feels, lips = calibrate(cfg), thresholds(cfg)
+    lines = table(feels) + [""] + threshold_table(lips)
     print("\n".join(lines))
     if out:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "terrain_feel.md").write_text("\n".join(lines) + "\n")
-        (folder / "terrain_feel.json").write_text(json.dumps(as_json(feels), indent=1))
+        (folder / "terrain_feel.json").write_text(json.dumps(as_json(feels, lips), indent=1))
         print(f"{folder / 'terrain_feel.md'}, {folder / 'terrain_feel.json'}")
     return 0
 

@@ -12,6 +12,10 @@ the strip (steady speed) gives, as a vibration study would report it:
 - the speed actually driven (soft ground slows the chair);
 - the exponent n of vibration ~ speed^n between the two speeds.
 
+A threshold strip (asphalt, then a 1:20 kerb ramp with a lip at its foot) gives the
+vibration dose value (VDV, ISO 2631-1) of the 2 s around the crossing of the lip, with
+the lip and without it, at both speeds.
+
 Only these strips are used to calibrate the simulator, never a scored scene.
 """
 
@@ -25,24 +29,32 @@ import numpy as np
 from services.estimator.core import EstimatorCore
 from services.sim.core import SimCore
 from services.sim.scenario import Scenario
-from shared.comfort import weighted_rms
+from shared.comfort import vdv, weighted_rms
 from shared.config import VehicleConfig
 from shared.wiring import LockStep
 
 #: the classes, as a label and the region's parameters
 STRIPS: tuple[tuple[str, dict], ...] = (
     ("asphalt", {"terrain": "asphalt"}),
+    ("asphalt, worn 0.9 (cracked)", {"terrain": "asphalt", "wear": 0.9}),
+    ("concrete slabs, wear 0.2", {"terrain": "concrete", "wear": 0.2}),
+    ("concrete slabs, wear 0.9", {"terrain": "concrete", "wear": 0.9}),
     ("pavers, wear 0.1", {"terrain": "pavers", "wear": 0.1}),
     ("pavers, wear 0.9", {"terrain": "pavers", "wear": 0.9}),
+    ("cobbles (10 cm setts)", {"terrain": "cobbles"}),
     ("tactile (5.1 mm domes, 50 mm)", {"terrain": "tactile"}),
     ("lawn, 6 cm", {"terrain": "grass", "grass_height": 0.06}),
     ("shrubs, 25 cm", {"terrain": "grass", "grass_height": 0.25}),
+    ("mulch (wood chips)", {"terrain": "mulch"}),
     ("gravel 1.5 cm", {"terrain": "gravel", "stone_size": 0.015}),
     ("gravel 4.5 cm", {"terrain": "gravel", "stone_size": 0.045}),
 )
 SPEEDS = (0.5, 1.0)
 LENGTH = 16.0          # m of strip
 SETTLE = 4.0           # m driven before measuring (up to speed, sunk in)
+LIPS = (0.0, 0.013)    # m: none, and the most ADA 2010 §303 allows (bevelled)
+LIP_AT = 8.0           # m along the threshold strip: the foot of the kerb ramp
+CASTOR_AHEAD = 0.45    # m: the castors lead base_link by this much
 
 
 @dataclass
@@ -96,6 +108,45 @@ def calibrate(cfg: VehicleConfig, speeds=SPEEDS, strips=STRIPS, seed: int = 0) -
     return [measure(g, p, v, cfg, seed) for g, p in strips for v in speeds]
 
 
+@dataclass
+class Threshold:
+    lip: float             # m
+    speed_cmd: float
+    vdv: float             # m/s^1.75, Wk, over the 2 s around the crossing
+
+
+def threshold_strip(lip: float, speed: float) -> Scenario:
+    """Asphalt, then at LIP_AT a 1:20 kerb ramp 1.2 m long with ``lip`` at its foot, then a
+    raised deck."""
+    return Scenario(name="strip_threshold", size=(LENGTH + 2.0, 4.0), start=(0.5, 2.0, 0.0),
+                    background="asphalt",
+                    regions=[{"id": "ramp", "terrain": "ramp", "rect": (LIP_AT, 0.0, LIP_AT + 1.2, 4.0),
+                              "elevation": 0.0, "elevation_to": 0.06, "lip": lip},
+                             {"id": "deck", "terrain": "asphalt", "elevation": 0.06,
+                              "rect": (LIP_AT + 1.2, 0.0, LENGTH + 2.0, 4.0)}],
+                    route=[(LENGTH + 1.5, 2.0)], route_speed=speed)
+
+
+def measure_threshold(lip: float, speed: float, cfg: VehicleConfig, seed: int = 0) -> Threshold:
+    sim = SimCore(threshold_strip(lip, speed), cfg, seed=seed, render=False)
+    est = EstimatorCore.from_config(cfg)
+    rows: list[tuple] = []
+    loop = LockStep([sim, est])
+    loop.tap("state", lambda s: rows.append((s.header.stamp, s.position.x,
+                                             s.linear_acceleration.z)))
+    while not sim.route_done and sim.t_ns < (LENGTH / speed + 30.0) * 1e9:
+        loop.step(sim)
+    a = np.array(rows, float)
+    crossing = a[np.argmax(a[:, 1] + CASTOR_AHEAD >= LIP_AT), 0]
+    around = np.abs(a[:, 0] - crossing) <= 1e9
+    az = a[around, 2] - a[around, 2].mean()
+    return Threshold(lip=lip, speed_cmd=speed, vdv=vdv(az, cfg.rates.imu_hz, "Wk"))
+
+
+def thresholds(cfg: VehicleConfig, speeds=SPEEDS, lips=LIPS, seed: int = 0) -> list[Threshold]:
+    return [measure_threshold(lip, v, cfg, seed) for lip in lips for v in speeds]
+
+
 def exponents(feels: list[Feel]) -> dict[str, float]:
     """n in Wk RMS ~ speed^n per ground, between its slowest and fastest run (by the speed
     actually driven)."""
@@ -122,5 +173,12 @@ def table(feels: list[Feel]) -> list[str]:
     return lines
 
 
-def as_json(feels: list[Feel]) -> dict:
-    return {"runs": [asdict(f) for f in feels], "exponents": exponents(feels)}
+def threshold_table(runs: list[Threshold]) -> list[str]:
+    lines = ["| lip mm | cmd m/s | VDV Wk az m/s^1.75, 2 s around the lip |", "|---|---|---|"]
+    lines += [f"| {t.lip * 1000:.0f} | {t.speed_cmd:.1f} | {t.vdv:.3f} |" for t in runs]
+    return lines
+
+
+def as_json(feels: list[Feel], lips: list[Threshold]) -> dict:
+    return {"runs": [asdict(f) for f in feels], "exponents": exponents(feels),
+            "thresholds": [asdict(t) for t in lips]}

@@ -26,9 +26,14 @@ castors (0.18 m, solid), no suspension beyond tyres and cushion.  The body
 spring-damper per wheel: the frame's heave resonance is 8.0 Hz (VanSickle et
 al., JRRD 2001, measured 8.1 Hz on average).  Each wheel rides its own
 profile: the lowest point of a rigid disc of its radius resting on the ground
-(the envelope of the profile over the wheel's short contact, the highest
-point across its width), so a castor drops between tactile domes that a big
-tyre bridges, and nothing larger than a contact patch is averaged away.  Each
+(the envelope of the profile ahead of and behind the contact, as far as an
+edge of ``ENVELOPE_HEIGHT`` reaches, and across the wheel's width), so a
+castor drops between tactile domes that a big tyre bridges, climbs a joint's
+edge or a threshold along the arc a disc takes, and nothing larger than a
+contact patch is averaged away.  The samples along a wheel stay where they are
+on the ground as it rolls (each wheel keeps its distance rolled), so an edge
+passing under the wheel moves the disc smoothly instead of jumping from
+sample to sample.  Each
 wheel sinks into soft ground by the sinkage under it, so wheels on softer
 spots sit lower and the chair rolls and pitches as it goes.  Soft ground adds
 damping.
@@ -56,10 +61,13 @@ from shared.wiring import Input
 
 G = 9.80665
 MAX_STEP = 0.04          # m: the highest ground step the chair can roll over
-ALONG = 9                           # samples of the ground under a wheel, along it
-ACROSS = (-0.35, 0.0, 0.35)         # across it, as fractions of its width
+ENVELOPE_STEP = 0.004               # m between a wheel's ground samples along it
+ENVELOPE_HEIGHT = 0.02              # m: the highest edge a wheel's envelope is exact for
+ACROSS = (-0.35, 0.0, 0.35)         # samples across a wheel, as fractions of its width
+PATCH_SAMPLES = 5                   # discs along a tyre's contact patch (its enveloping)
 WALL_HEIGHT = 0.5                   # m: the edge of the world, for the points
 SINK_DISTANCE = 0.3                 # m rolled over soft ground to sink (or rise) fully
+SINK_EVERY = 5                      # steps between looks at the sinkage under the wheels
 
 
 @dataclass(frozen=True)
@@ -70,11 +78,12 @@ class Wheel:
     width: float            # m
     stiffness: float        # N/m: tyre and cushion in series
     damping: float          # N s/m
+    contact: float          # m: length of the tyre's contact patch under the static load
 
 
 # heave 8.0 Hz, damping ratio ~0.25 (tyres, cushion and the seated body)
-DRIVE_WHEEL = dict(radius=0.165, width=0.06, stiffness=60000.0, damping=800.0)
-CASTOR = dict(radius=0.09, width=0.04, stiffness=80000.0, damping=600.0)
+DRIVE_WHEEL = dict(radius=0.165, width=0.06, stiffness=60000.0, damping=800.0, contact=0.07)
+CASTOR = dict(radius=0.09, width=0.04, stiffness=80000.0, damping=600.0, contact=0.02)
 
 
 @dataclass(frozen=True)
@@ -128,14 +137,29 @@ class SimCore:
         }
         self._accel_bias = self.rng.normal(0, chassis.accel_bias, 3)
         self._gyro_bias = self.rng.normal(0, chassis.gyro_bias, 3)
+        self._imu_noise_std = np.array([chassis.accel_noise] * 3 + [chassis.gyro_noise] * 3)
+        self._imu_noise = np.zeros((round(cfg.rates.imu_hz), 6))
         x, y, yaw = scenario.start
         self.x, self.y, self.yaw = x, y, yaw
         self._wx = np.array([w.x for w in chassis.wheels]) - chassis.com_x   # from the COM
         self._wy = np.array([w.y for w in chassis.wheels])
         self._k = np.array([w.stiffness for w in chassis.wheels])
         self._c = np.array([w.damping for w in chassis.wheels])
-        self._contact = self._contact_samples(chassis)
-        self._sunk = self.world.sinkage(*self._wheel_points(x, y, yaw))
+        self._radius = np.array([w.radius for w in chassis.wheels])
+        self._reach = np.minimum(0.8 * self._radius, np.sqrt(2 * self._radius * ENVELOPE_HEIGHT))
+        # the tyre envelops the ground: the mean of the disc's rest over its contact patch
+        self._patch = np.array([w.contact for w in chassis.wheels])[:, None, None] \
+            * np.linspace(-0.5, 0.5, PATCH_SAMPLES)[None, :, None]            # wheels x K x 1
+        n = int(math.ceil((self._reach.max() + self._patch.max()) / ENVELOPE_STEP))
+        self._along = np.arange(-n, n + 2) * ENVELOPE_STEP
+        across = np.array([[f * w.width for f in ACROSS] for w in chassis.wheels])
+        self._wheel_x = np.array([w.x for w in chassis.wheels])[:, None]
+        self._wheel_across = (self._wy[:, None] + across)[:, None, :]
+        self._radius3 = self._radius[:, None, None]
+        self._reach3 = self._reach[:, None, None]
+        self._rolled = np.zeros(len(chassis.wheels))     # m each wheel has rolled, signed
+        self._sunk = self._sink_target = self.world.sinkage(*self._wheel_points(x, y, yaw))
+        self._elevation = self._elevation_next = self.world.elevation(*self._wheel_points(x, y, yaw))
         self.v = self.w = 0.0
         self._a_fwd = 0.0
         contact = self._contact_heights(self.x, self.y, self.yaw)
@@ -213,21 +237,6 @@ class SimCore:
 
     # --- the ground under the wheels ----------------------------------------------------------
 
-    @staticmethod
-    def _contact_samples(ch: Chassis):
-        """Where each wheel samples the ground (base_link offsets) and how far a rigid disc of
-        its radius sits above the ground there: the disc touches where ground - drop is
-        highest."""
-        bx, by, drop = [], [], []
-        for w in ch.wheels:
-            along = np.linspace(-0.35, 0.35, ALONG) * w.radius
-            for a in along:
-                for f in ACROSS:
-                    bx.append(w.x + a)
-                    by.append(w.y + f * w.width)
-                    drop.append(w.radius - math.sqrt(w.radius ** 2 - a * a))
-        return np.array(bx), np.array(by), np.array(drop)
-
     def _to_world(self, bx, by, x, y, yaw):
         c, s = math.cos(yaw), math.sin(yaw)
         return x + c * bx - s * by, y + s * bx + c * by
@@ -238,22 +247,35 @@ class SimCore:
                               np.array([w.y for w in self.ch.wheels]), x, y, yaw)
 
     def _contact_heights(self, x, y, yaw) -> np.ndarray:
-        bx, by, drop = self._contact
-        h = self.world.height(*self._to_world(bx, by, x, y, yaw)) - drop
-        return h.reshape(len(self.ch.wheels), -1).max(axis=1) - self._sunk
+        """Where each wheel's rigid disc rests: the highest of ground minus the disc's drop
+        over the samples along and across it (the samples' phase follows the distance the
+        wheel has rolled, so they keep their places on the ground)."""
+        a = self._along[None, :] - np.mod(self._rolled, ENVELOPE_STEP)[:, None]   # wheels x J
+        bx = (self._wheel_x + a)[:, :, None]                              # wheels x J x 1
+        c, s = math.cos(yaw), math.sin(yaw)
+        by = self._wheel_across                                           # wheels x 1 x across
+        h = self.world.height(x + c * bx - s * by, y + s * bx + c * by).max(axis=2)
+        d2 = np.square(a[:, None, :] - self._patch)                       # wheels x K x J
+        drop = self._radius3 - np.sqrt(np.maximum(self._radius3 ** 2 - d2, 0.0))
+        drop[d2 > self._reach3 ** 2] = np.inf
+        return (h[:, None, :] - drop).max(axis=2).mean(axis=1) - self._sunk
 
     def _sink(self, distance: float) -> None:
-        """Each wheel sinks into soft ground (or climbs out) over SINK_DISTANCE of rolling."""
-        target = self.world.sinkage(*self._wheel_points(self.x, self.y, self.yaw))
-        self._sunk += (target - self._sunk) * min(1.0, distance / SINK_DISTANCE)
+        """Each wheel sinks into soft ground (or climbs out) over SINK_DISTANCE of rolling,
+        towards the sinkage under it (looked up every SINK_EVERY steps: it varies over
+        metres)."""
+        if not self.world.has_soft_ground:
+            return
+        if self._tick % SINK_EVERY == 0:
+            self._sink_target = self.world.sinkage(*self._wheel_points(self.x, self.y, self.yaw))
+        self._sunk += (self._sink_target - self._sunk) * min(1.0, distance / SINK_DISTANCE)
 
     def _steps_ahead(self, x, y, yaw) -> bool:
         """Whether moving to (x, y, yaw) puts a wheel across a step higher than MAX_STEP."""
         if not self.world.has_steps:
             return False
-        now = self.world.elevation(*self._wheel_points(self.x, self.y, self.yaw))
-        new = self.world.elevation(*self._wheel_points(x, y, yaw))
-        return bool(np.abs(new - now).max() > MAX_STEP)
+        self._elevation_next = self.world.elevation(*self._wheel_points(x, y, yaw))
+        return bool(np.abs(self._elevation_next - self._elevation).max() > MAX_STEP)
 
     # --- one step -------------------------------------------------------------------------
 
@@ -303,6 +325,8 @@ class SimCore:
             return
         self.blocked = False
         self._a_fwd = dv / dt
+        self._rolled += (v - w * self._wy) * dt
+        self._elevation = self._elevation_next
         self.v, self.w, self.x, self.y, self.yaw = v, w, x, y, yaw
         if math.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.05:
             self.trajectory.append((x, y))
@@ -359,10 +383,12 @@ class SimCore:
         a_world = np.array([self._a_fwd * math.cos(self.yaw) - self.v * self.w * math.sin(self.yaw),
                             self._a_fwd * math.sin(self.yaw) + self.v * self.w * math.cos(self.yaw),
                             self.az + self.ch.com_x * self.a_pitch + G])   # at base_link
-        f = r.T @ a_world + self._accel_bias + self.rng.normal(0, self.ch.accel_noise, 3)
+        i = self._tick % len(self._imu_noise)
+        if i == 0:           # white noise for the next second, drawn at once
+            self._imu_noise = self.rng.normal(0, 1, self._imu_noise.shape) * self._imu_noise_std
+        f = r.T @ a_world + self._accel_bias + self._imu_noise[i, :3]
         # body rates of small roll/pitch with a yaw rate on top
-        gyro = np.array([self.vroll, self.vpitch, self.w]) + self._gyro_bias \
-            + self.rng.normal(0, self.ch.gyro_noise, 3)
+        gyro = np.array([self.vroll, self.vpitch, self.w]) + self._gyro_bias + self._imu_noise[i, 3:]
         return m.Imu(header=self._header("base_link"), angular_velocity=m.Vector3.from_array(gyro),
                      linear_acceleration=m.Vector3.from_array(f))
 
@@ -381,13 +407,12 @@ class SimCore:
                              terrain_class=self.world.classes[idx],
                              region=self.world.region_ids[idx], blocked=self.blocked)
 
-    _POINTS_X = np.arange(0.3, 6.05, 0.1)
-    _POINTS_Y = np.arange(-3.0, 3.05, 0.1)
+    _POINTS_X, _POINTS_Y = (g.ravel() for g in np.meshgrid(np.arange(0.3, 6.05, 0.1),
+                                                           np.arange(-3.0, 3.05, 0.1)))
 
     def _points(self) -> m.PointCloud:
         """Lidar-like samples of the ground ahead, in base_link."""
-        bx, by = np.meshgrid(self._POINTS_X, self._POINTS_Y)
-        bx, by = bx.ravel(), by.ravel()
+        bx, by = self._POINTS_X, self._POINTS_Y
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         wx, wy = self.x + c * bx - s * by, self.y + s * bx + c * by
         inside = (wx > 0) & (wy > 0) & (wx < self.world.size_x) & (wy < self.world.size_y)

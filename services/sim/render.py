@@ -31,9 +31,9 @@ class Renderer:
         self._u = np.arange(w, dtype=np.float32)[None, :]
         self._v = np.arange(h, dtype=np.float32)[:, None]
         t = np.linspace(0, 1, h, dtype=np.float32)[:, None, None]
-        self._sky = ((1 - t) * np.array([120, 165, 225], np.float32)
-                     + t * np.array([215, 225, 235], np.float32)) * np.ones((1, w, 1), np.float32)
-        self._sky_u8 = self._sky.astype(np.uint8)
+        sky = ((1 - t) * np.array([120, 165, 225], np.float32)
+               + t * np.array([215, 225, 235], np.float32)) * np.ones((1, w, 1), np.float32)
+        self._sky_u8 = sky.astype(np.uint8)
         self._map_from_px = np.array([[res, 0, res / 2], [0, res, res / 2], [0, 0, 1.0]])
         self._distort = None
         if camera.distorted:
@@ -48,41 +48,39 @@ class Renderer:
         world_from_cam = world_from_base @ cam.base_from_camera
         cam_from_world = np.linalg.inv(world_from_cam)
         r, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
-        # ground plane z = ground_z in the world: X = (x, y, ground_z)
-        h = cam.k @ np.column_stack([r[:, 0], r[:, 1], r[:, 2] * ground_z + t])
-        image = cv2.warpPerspective(self.albedo, h @ self._map_from_px, (cam.width, cam.height),
-                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=(110, 110, 105))
-        # the ray through (u, v) points up when up_cam . K^-1 (u, v, 1) >= 0: linear in u and v.
-        # Ground farther than HAZE_FROM fades into the sky colour; only the rows near the
-        # horizon need that, so the per-pixel work is done on that band alone.
+        # the ray through (u, v) points up when up_cam . K^-1 (u, v, 1) >= 0: linear in u and
+        # v.  A ray that meets the ground farther than HAZE_FROM + HAZE_SPAN, or not at all,
+        # shows pure sky, so only the rows below the first one with nearer ground are warped
+        # (the rows above map behind the camera, where the warp costs the most), and only
+        # the rows near the horizon need the per-pixel haze.
         up = r @ np.array([0.0, 0.0, 1.0])
-        a, b, c = cam.k_inv.T @ up
-        height = max(world_from_cam[2, 3] - ground_z, 1e-3)
+        a, b, c = (float(v) for v in cam.k_inv.T @ up)    # floats: the haze stays float32
+        height = max(float(world_from_cam[2, 3]) - ground_z, 1e-3)
         rows = b * np.arange(cam.height) + c
-        lo = rows + min(0.0, a * (cam.width - 1))        # the row's smallest slope
-        hi = rows + max(0.0, a * (cam.width - 1))
-        near = -height / HAZE_FROM                        # slope of a ray that lands HAZE_FROM away
-        full_sky = np.flatnonzero(lo >= 0)
-        first = full_sky.max() + 1 if full_sky.size else 0
-        if first:
-            image[:first] = self._sky_u8[:first]
-        band = np.flatnonzero(hi > near)
-        band = band[band >= first]
-        if band.size:
-            v0, v1 = band.min(), band.max() + 1
-            along = a * self._u + b * self._v[v0:v1] + c
-            with np.errstate(divide="ignore"):
-                dist = np.where(along < 0, height / np.maximum(-along, 1e-9), np.inf)
-            haze = np.clip((dist - HAZE_FROM) / HAZE_SPAN, 0.0, 1.0)
-            haze[along >= 0] = 1.0
-            haze = haze[..., None]
-            sky = self._sky[v0:v1]
-            image[v0:v1] = (image[v0:v1] * (1.0 - haze) + sky * haze).astype(np.uint8)
-        # exposure: a per-frame gain with a slight colour cast, as a look-up table
+        hi = rows + max(0.0, a * (cam.width - 1))        # the row's largest slope
+        sky = np.flatnonzero(hi >= -height / (HAZE_FROM + HAZE_SPAN))
+        first = sky.max() + 1 if sky.size else 0
+        image: np.ndarray = np.empty((cam.height, cam.width, 3), np.uint8)
+        image[:first] = self._sky_u8[:first]
+        if first < cam.height:
+            # ground plane z = ground_z in the world: X = (x, y, ground_z), rows from `first`
+            h = cam.k @ np.column_stack([r[:, 0], r[:, 1], r[:, 2] * ground_z + t])
+            shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -first], [0.0, 0.0, 1.0]])
+            cv2.warpPerspective(self.albedo, shift @ h @ self._map_from_px,
+                                (cam.width, cam.height - first), dst=image[first:],
+                                flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                borderValue=(110, 110, 105))
+            band = np.flatnonzero(hi > -height / HAZE_FROM)   # some ground past HAZE_FROM
+            band = band[band >= first]
+            if band.size:
+                v0, v1 = band.min(), band.max() + 1
+                along = a * self._u + b * self._v[v0:v1] + c       # >= 0: the ray misses
+                dist = height / np.maximum(-along, np.float32(1e-9))
+                haze = np.clip((dist - HAZE_FROM) * (1.0 / HAZE_SPAN), 0.0, 1.0)
+                image[v0:v1] = cv2.blendLinear(image[v0:v1], self._sky_u8[v0:v1], 1.0 - haze, haze)
+        # exposure: a per-frame gain with a slight colour cast
         gain = (1.0 + self.rng.normal(0, 0.04)) * (1.0 + self.rng.normal(0, 0.01, 3))
-        lut = np.clip(np.arange(256)[:, None] * gain[None, :], 0, 255).astype(np.uint8)
-        image = cv2.LUT(image, lut.reshape(256, 1, 3))
+        image = cv2.transform(image, np.diag(gain).astype(np.float32))
         if self._distort is not None:
             image = cv2.remap(image, *self._distort, interpolation=cv2.INTER_LINEAR)
         return image

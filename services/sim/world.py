@@ -30,6 +30,7 @@ class World:
         self._flat_elevation = np.array([t.p.elevation for t in self.terrains])
         self._ramps = [i for i, t in enumerate(self.terrains) if t.p.elevation_to is not None]
         self.has_steps = bool(self._ramps) or bool(np.any(self._flat_elevation != 0))
+        self.has_soft_ground = any(t.sinkage > 0 for t in self.terrains)
         self.albedo = self._render_albedo()
 
     def _region_bounds(self, i: int):
@@ -56,7 +57,8 @@ class World:
         return int(self.region_map[row, col])
 
     def elevation(self, x, y, idx=None) -> np.ndarray:
-        """Ground elevation without texture: region elevations, ramps rising linearly."""
+        """Ground elevation without texture: region elevations, ramps rising linearly from a
+        lip at their foot (the lower end: ``lip_vertical`` straight up, the rest 1:2)."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         idx = self.region_at(x, y) if idx is None else idx
         out = np.array(self._flat_elevation[idx], dtype=float)   # a copy, 0-d for one point
@@ -71,15 +73,22 @@ class World:
             frac = np.clip((coord - lo) / (hi - lo), 0, 1)
             if axis.startswith("-"):
                 frac = 1 - frac
-            top = t.p.elevation if t.p.elevation_to is None else t.p.elevation_to
-            out[mask] = t.p.elevation + (top - t.p.elevation) * frac
+            base, top = t.p.elevation, t.p.elevation_to
+            assert top is not None
+            up = frac if top >= base else 1 - frac       # 0 at the foot, 1 at the top
+            foot = min(base, top)
+            lip = np.minimum(t.p.lip, t.p.lip_vertical + up * (hi - lo) / 2)
+            out[mask] = foot + (abs(top - base) - t.p.lip) * up + lip
         return out
 
     def height(self, x, y) -> np.ndarray:
-        """Full ground height: elevation plus each terrain's surface texture and sinkage."""
+        """Full ground height: elevation plus each terrain's surface texture."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         idx = self.region_at(x, y)
         out = self.elevation(x, y, idx)
+        first = idx.flat[0] if idx.size else 0
+        if (idx == first).all():                     # the usual case: one ground underfoot
+            return out + self.terrains[first].roughness(x, y)
         for i in np.unique(idx):
             mask = idx == i
             out[mask] += self.terrains[i].roughness(x[mask], y[mask])
@@ -96,6 +105,9 @@ class World:
     def _per_terrain(self, x, y, fn) -> np.ndarray:
         x, y = np.asarray(x, float), np.asarray(y, float)
         idx = self.region_at(x, y)
+        first = idx.flat[0] if idx.size else 0
+        if (idx == first).all():
+            return np.broadcast_to(fn(self.terrains[first], x, y), x.shape).astype(float)
         out = np.zeros(x.shape)
         for i in np.unique(idx):
             mask = idx == i

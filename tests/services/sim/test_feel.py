@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.sim.calibrate import STRIPS, calibrate, exponents
+from services.sim.calibrate import STRIPS, calibrate, exponents, measure_threshold
 from services.sim.core import Chassis
 from shared.config import load_config
 
@@ -35,9 +35,12 @@ def test_pavers_ride_worse_as_they_wear(feel):
 
 
 def test_tactile_domes_shake_a_castor_at_the_dome_passing_frequency(feel):
-    tactile, new = at(feel, "tactile"), at(feel, "pavers, wear 0.1")
-    assert tactile.wk_rms_az >= 2 * new.wk_rms_az
-    assert 16.0 <= tactile.dominant_hz <= 24.0          # 50 mm spacing at 1 m/s: 20 Hz
+    """At 1 m/s the drive tyres' contact patch (7 cm) spans more than a dome period (5 cm) and
+    envelops it; the castors still ride the domes, at the passing frequency.  At 0.5 m/s the
+    10 Hz dome line sits on the frame's resonance."""
+    assert at(feel, "tactile").wk_rms_az > at(feel, "pavers, wear 0.1").wk_rms_az
+    assert at(feel, "tactile", 0.5).wk_rms_az >= 2 * at(feel, "pavers, wear 0.1", 0.5).wk_rms_az
+    assert 16.0 <= at(feel, "tactile").dominant_hz <= 24.0          # 50 mm spacing at 1 m/s
 
 
 def test_a_lawn_rides_rougher_than_asphalt_and_shrubs_rougher_still(feel):
@@ -45,18 +48,48 @@ def test_a_lawn_rides_rougher_than_asphalt_and_shrubs_rougher_still(feel):
     assert lawn.wk_rms_az >= 1.5 * asphalt.wk_rms_az
     rates = lambda f: f.rms_roll_rate + f.rms_pitch_rate  # noqa: E731
     assert rates(lawn) >= 1.5 * rates(asphalt)
-    assert shrubs.wk_rms_az >= lawn.wk_rms_az
-    assert shrubs.speed < 0.7 * lawn.speed               # tall vegetation holds the chair back
+    # at the speed shrubs allow (they hold the chair below 0.5 m/s), against a lawn at 0.5
+    assert shrubs.wk_rms_az >= 1.5 * at(feel, "lawn", 0.5).wk_rms_az
+    assert shrubs.speed < 0.7 * lawn.speed
 
 
 def test_coarse_gravel_shakes_more_than_fine(feel):
     assert at(feel, "gravel 1.5").wk_rms_az < at(feel, "gravel 4.5").wk_rms_az
 
 
-def test_vibration_grows_with_speed_on_random_ground(feel):
-    """The dome passing frequency of tactile paving at 0.5 m/s (10 Hz) sits on the frame's
-    resonance, so tactile is left out; shrubs hold the chair below 0.5 m/s either way."""
+def test_worn_ground_rides_worse_than_new(feel):
+    assert at(feel, "asphalt").wk_rms_az < at(feel, "asphalt, worn").wk_rms_az
+    assert at(feel, "concrete slabs, wear 0.2").wk_rms_az < at(feel, "concrete slabs, wear 0.9").wk_rms_az
+
+
+def test_setts_ride_worse_than_worn_pavers(feel):
+    assert at(feel, "cobbles").wk_rms_az >= at(feel, "pavers, wear 0.9").wk_rms_az
+
+
+def test_mulch_rides_smoother_than_a_lawn_but_slower(feel):
+    mulch, lawn = at(feel, "mulch"), at(feel, "lawn")
+    assert mulch.wk_rms_az < lawn.wk_rms_az
+    assert mulch.speed < 0.9 * lawn.speed            # rolling resistance: the cost is time
+
+
+def test_vibration_grows_with_speed(feel):
+    """The tyres' contact patches let more of the ground through as the speed rises (the cut-off
+    v / contact length moves up through the frame's band).  Measured chairs give n ~ 1.6
+    (Larivière et al. 2023); worn asphalt and setts reach 1.1-1.2 here (docs/terrain-feel.md).
+    Tactile is left out: its 10 Hz dome line at 0.5 m/s sits on the frame's resonance;
+    shrubs hold the chair below 0.5 m/s either way."""
     n = feel[1]
-    for ground in ("asphalt", "pavers, wear 0.1", "pavers, wear 0.9", "lawn, 6 cm",
-                   "gravel 1.5 cm", "gravel 4.5 cm"):
+    for ground in ("pavers, wear 0.9", "concrete slabs, wear 0.2", "concrete slabs, wear 0.9"):
+        assert 1.2 <= n[ground] <= 2.0, (ground, n[ground])
+    for ground in ("asphalt, worn 0.9 (cracked)", "cobbles (10 cm setts)"):
+        assert 1.0 <= n[ground] <= 2.0, (ground, n[ground])
+    for ground in ("asphalt", "pavers, wear 0.1", "lawn, 6 cm", "gravel 1.5 cm", "gravel 4.5 cm"):
         assert n[ground] > 0.3, (ground, n[ground])
+
+
+def test_a_ramp_foot_lip_at_the_ada_limit_doubles_the_dose_around_it():
+    """A 13 mm lip (6 mm vertical, the rest bevelled 1:2) at 1 m/s against the same strip
+    without it: the VDV of the 2 s around the crossing."""
+    cfg = load_config(env={})
+    plain, lip = (measure_threshold(h, 1.0, cfg).vdv for h in (0.0, 0.013))
+    assert lip >= 2 * plain, (lip, plain)
