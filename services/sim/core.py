@@ -33,7 +33,9 @@ edge or a threshold along the arc a disc takes, and nothing larger than a
 contact patch is averaged away.  The samples along a wheel stay where they are
 on the ground as it rolls (each wheel keeps its distance rolled), so an edge
 passing under the wheel moves the disc smoothly instead of jumping from
-sample to sample.  Each
+sample to sample.  A tyre envelops what is shorter than its contact patch: a
+wheel rides the mean of the disc's rest at ``PATCH_SAMPLES`` points along its
+patch (docs/terrain-feel.md: why the vibration grows with speed).  Each
 wheel sinks into soft ground by the sinkage under it, so wheels on softer
 spots sit lower and the chair rolls and pitches as it goes.  Soft ground adds
 damping.
@@ -156,7 +158,7 @@ class SimCore:
         self._wheel_x = np.array([w.x for w in chassis.wheels])[:, None]
         self._wheel_across = (self._wy[:, None] + across)[:, None, :]
         self._radius3 = self._radius[:, None, None]
-        self._reach3 = self._reach[:, None, None]
+        self._radius3_sq, self._reach3_sq = self._radius3 ** 2, self._reach[:, None, None] ** 2
         self._rolled = np.zeros(len(chassis.wheels))     # m each wheel has rolled, signed
         self._sunk = self._sink_target = self.world.sinkage(*self._wheel_points(x, y, yaw))
         self._elevation = self._elevation_next = self.world.elevation(*self._wheel_points(x, y, yaw))
@@ -243,8 +245,7 @@ class SimCore:
 
     def _wheel_points(self, x, y, yaw):
         """The wheels' contact points in the world."""
-        return self._to_world(np.array([w.x for w in self.ch.wheels]),
-                              np.array([w.y for w in self.ch.wheels]), x, y, yaw)
+        return self._to_world(self._wheel_x[:, 0], self._wy, x, y, yaw)
 
     def _contact_heights(self, x, y, yaw) -> np.ndarray:
         """Where each wheel's rigid disc rests: the highest of ground minus the disc's drop
@@ -256,8 +257,8 @@ class SimCore:
         by = self._wheel_across                                           # wheels x 1 x across
         h = self.world.height(x + c * bx - s * by, y + s * bx + c * by).max(axis=2)
         d2 = np.square(a[:, None, :] - self._patch)                       # wheels x K x J
-        drop = self._radius3 - np.sqrt(np.maximum(self._radius3 ** 2 - d2, 0.0))
-        drop[d2 > self._reach3 ** 2] = np.inf
+        drop = self._radius3 - np.sqrt(np.maximum(self._radius3_sq - d2, 0.0))
+        drop[d2 > self._reach3_sq] = np.inf
         return (h[:, None, :] - drop).max(axis=2).mean(axis=1) - self._sunk
 
     def _sink(self, distance: float) -> None:
@@ -271,7 +272,8 @@ class SimCore:
         self._sunk += (self._sink_target - self._sunk) * min(1.0, distance / SINK_DISTANCE)
 
     def _steps_ahead(self, x, y, yaw) -> bool:
-        """Whether moving to (x, y, yaw) puts a wheel across a step higher than MAX_STEP."""
+        """Whether moving to (x, y, yaw) puts a wheel across a step higher than MAX_STEP (the
+        wheels' elevations there are kept for the move)."""
         if not self.world.has_steps:
             return False
         self._elevation_next = self.world.elevation(*self._wheel_points(x, y, yaw))
