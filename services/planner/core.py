@@ -231,21 +231,15 @@ class PlannerCore:
         w, h = min(n, int(c[ok].max()) + 3) - c0, min(n, int(r[ok].max()) + 3) - r0
         cell = (r[ok] - r0) * w + (c[ok] - c0)
         z = pts[ok, 2]
-        seen = (np.bincount(cell, minlength=h * w) > 0).reshape(h, w)
+        count = np.bincount(cell, minlength=h * w)
+        seen = (count > 0).reshape(h, w)
+        mean = (np.bincount(cell, z, minlength=h * w) / np.maximum(count, 1)).reshape(h, w)
         flat_top = np.full(h * w, -np.inf)
         np.maximum.at(flat_top, cell, z)
         top = flat_top.reshape(h, w)
-        # the ground under each cell: the lowest return around it (3 x 3 cells).  Vegetation
-        # and loose ground scatter returns over their height, cell to cell, but some of any
-        # nine reach the soil; a rigid step stays a step (moved by at most a cell, which the
-        # growth below covers)
-        flat_low = np.full(h * w, np.inf)
-        np.minimum.at(flat_low, cell, z)
-        low = np.pad(flat_low.reshape(h, w), 1, constant_values=np.inf)
-        low = np.min([low[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
-        # a step: a neighbouring cell (8-neighbourhood) whose ground differs by more than
+        # a step: a neighbouring cell (8-neighbourhood) whose mean height differs by more than
         # max_step; a ramp's slope over one cell stays far below it, a curb does not
-        m_in = np.where(seen, low, np.nan)
+        m_in = np.where(seen, mean, np.nan)
         padded = np.pad(m_in, 1, constant_values=np.nan)
         step: np.ndarray = np.zeros((h, w))
         with np.errstate(invalid="ignore"):
