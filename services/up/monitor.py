@@ -62,12 +62,17 @@ class StackMonitor:
 
     def _stop_episode(self, st: m.PlannerStatus) -> None:
         """A stop lasts from its first ``stopped`` status to the next status that is not
-        (or that stops for another reason)."""
+        (or that stops for another reason).  A status stamped before the stop began (the
+        planner's clock started over: a restart, a replay) ends the stop where it was last
+        seen: a duration is never taken across two clocks, so it is never negative."""
         stamp = st.header.stamp
         if self._stopped_since is not None:
-            self.stops[-1][2] = (stamp - self._stopped_since) * 1e-9
-            if st.state != "stopped" or st.reason != self.stops[-1][0]:
+            if stamp < self._stopped_since:
                 self._stopped_since = None
+            else:
+                self.stops[-1][2] = (stamp - self._stopped_since) * 1e-9
+                if st.state != "stopped" or st.reason != self.stops[-1][0]:
+                    self._stopped_since = None
         if st.state == "stopped" and self._stopped_since is None:
             self._stopped_since = stamp
             self.stops.append([st.reason, stamp * 1e-9, 0.0])

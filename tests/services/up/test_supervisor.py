@@ -87,3 +87,23 @@ def test_health_is_degraded_when_the_main_output_slows_or_inputs_stop_advancing(
     assert mon.health("estimator", alive) == "DEGRADED (inputs 4 s behind)"
     assert mon.health("terrain", alive) == "DOWN"
     assert "planner DEGRADED (cmd_vel 0 Hz of 20)" in mon.line(alive)
+
+
+def _status(stamp_s: float, state: str, reason: str = "") -> m.PlannerStatus:
+    return m.PlannerStatus(header=m.Header(stamp=int(stamp_s * 1e9)), state=state, reason=reason)
+
+
+def test_a_stop_lasts_as_its_stamps_say_and_never_across_a_clock_that_started_over():
+    """The planner stops for a stale state at 10.0 s and is still stopped at 10.5 s when its
+    clock starts over (a restart): the stop ends at 0.5 s, the new clock's stop is its own,
+    and no duration is negative (a 10-minute tour once summed to -0.99 s)."""
+    mon = StackMonitor()
+    for status in (_status(9.0, "driving"), _status(10.0, "stopped", "state stale"),
+                   _status(10.5, "stopped", "state stale"),
+                   _status(0.2, "stopped", "state stale"),      # the clock started over
+                   _status(1.0, "driving"), _status(2.0, "stopped", "costmap stale"),
+                   _status(2.25, "driving")):
+        mon.on("planner/status", status)
+    assert [(r, round(d, 2)) for r, _, d in mon.stops] == [
+        ("state stale", 0.5), ("state stale", 0.8), ("costmap stale", 0.25)]
+    assert "stops: state stale 2x 1.30 s; costmap stale 1x 0.25 s" in mon.summary(True, 3.0)
