@@ -183,6 +183,28 @@ def weighted_rms(signal, rate_hz: float, weighting: str = "Wk") -> float:
     return float(np.sqrt(np.mean(w * w))) if len(w) else float("nan")
 
 
+def spectrum_weighted_rms(amplitudes, rate_hz: float, weighting: str = "Wk") -> np.ndarray:
+    """The ISO 2631-1 weighted r.m.s. of windows from their amplitude spectra
+    (``shared.spectra.amplitude_spectrum`` of one axis: ... x bins): Parseval, each interior
+    bin a sinusoid of power A²/2, the last (Nyquist) bin A², the mean removed."""
+    from shared.spectra import frequencies
+
+    a = np.asarray(amplitudes, float)
+    n = 2 * (a.shape[-1] - 1)
+    power = (a * iso2631_gain(frequencies(rate_hz, n), weighting)) ** 2
+    power[..., 1:-1] /= 2
+    power[..., 0] = 0.0
+    return np.sqrt(power.sum(axis=-1))
+
+
+#: the ride unit's full scale: a costmap cost c in ride units means a Wk-weighted r.m.s. of
+#: c x this at the training drives' speed; 2 m/s² is where ISO 2631-1 (Annex C) begins
+#: "extremely uncomfortable"
+RIDE_FULL_SCALE = 2.0
+#: ISO 2631-1 (Annex C): below 0.315 m/s² a ride is "not uncomfortable"
+COMFORTABLE_RIDE = 0.315
+
+
 def vdv(signal, rate_hz: float, weighting: str = "Wk") -> float:
     """The vibration dose value, (∫ a_w⁴ dt)^¼ (m/s^1.75)."""
     w = weighted(signal, rate_hz, weighting)

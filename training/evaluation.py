@@ -382,14 +382,17 @@ def paired(results: list[RunResult], reference: str = "rca") -> dict:
 
 
 def targets(table: dict, pairs: dict | None = None) -> dict:
-    """The targets, checked: every run succeeds; RCA's mean PMI lowest on Z, roll and pitch;
-    RCA lower than every baseline with the 95 % interval excluding 0, per axis; RCA's time
-    over the fastest backend."""
+    """The targets, checked: every run succeeds; RCA's mean PMI lowest on Z, roll and pitch
+    of RCA and the paper's baselines; RCA lower than every paper baseline with the 95 %
+    interval excluding 0, per axis; RCA's time over the fastest backend.  Ablations are
+    reported, not targets."""
+    from services.terrain.backends import role
+
     wins, slow = {}, {}
     for scene, rows in table.items():
-        if "rca" not in rows or len(rows) < 2:
+        others = [b for b in rows if role(b) == "baseline"]
+        if "rca" not in rows or not others:
             continue
-        others = [b for b in rows if b != "rca"]
         wins[scene] = all(rows["rca"][f"pmi_{a}"][0] < min(rows[b][f"pmi_{a}"][0]
                                                           for b in others)
                           for a in ("z", "roll", "pitch"))
@@ -397,8 +400,9 @@ def targets(table: dict, pairs: dict | None = None) -> dict:
         slow[scene] = round(rows["rca"]["time_s"][0] / fastest, 3)
     every = all(r["success"] == r["runs"] for rows in table.values() for r in rows.values())
     lower = {a: sorted(s for s, by_base in (pairs or {}).items()
-                       if by_base and all(c.get(f"PMI {a}", {}).get("verdict") == "lower"
-                                          for c in by_base.values()))
+                       if any(role(b) == "baseline" for b in by_base)
+                       and all(c.get(f"PMI {a}", {}).get("verdict") == "lower"
+                               for b, c in by_base.items() if role(b) == "baseline"))
              for a in ("z", "roll", "pitch")}
     return {"all_succeed": every, "rca_lowest_pmi": wins,
             "rca_lowest_pmi_scenes": sum(wins.values()), "rca_time_over_fastest": slow,
@@ -543,7 +547,7 @@ def _report_text(table: dict, backends: list[str], settings: dict, check: dict,
              f"Config: {settings.get('config', 'defaults')}.  Models: {settings['models']}.", "",
              "## In plain words", ""]
     lines += _in_words(pairs, names)
-    lines += ["", f"RCA's PMI is lower than every baseline, with the 95 % interval excluding 0, "
+    lines += ["", f"RCA's PMI is lower than both paper baselines, with the 95 % interval excluding 0, "
               f"in {len(lower['z'])} of {len(names)} scene(s) on Z, {len(lower['roll'])} on "
               f"roll and {len(lower['pitch'])} on pitch.  The paper's claim is that RCA gives the "
               f"lowest PMI of the three approaches (its PMI figure, from 3 runs per scene and "

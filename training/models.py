@@ -63,7 +63,9 @@ def train_cost_model(x: torch.Tensor, spectra_z: np.ndarray, cost: np.ndarray,
 
 
 def train_semantic(x: torch.Tensor, labels: np.ndarray, train: np.ndarray, n_classes: int,
-                   s: TrainSettings, work: Path, device, progress=True):
+                   s: TrainSettings, work: Path, device, progress=True, name: str = "semantic",
+                   key: str = ""):
+    """A patch classifier of ``n_classes``; ``name`` and ``key`` name its checkpoint."""
     seed_all(s.seed)
     ss = s.semantic
     device = device_of(device)
@@ -94,6 +96,6 @@ def train_semantic(x: torch.Tensor, labels: np.ndarray, train: np.ndarray, n_cla
         got = mean({"cross_entropy": total / len(parts), "right": right, "seen": seen})
         return {"cross_entropy": got["cross_entropy"], "train_accuracy": got["right"] / got["seen"]}
 
-    history = fit("semantic", work, s.digest("dataset", "semantic"), net, opt, ss.epochs, epoch,
+    history = fit(name, work, key or s.digest("dataset", "semantic"), net, opt, ss.epochs, epoch,
                   progress)
     return net.cpu().eval(), history

@@ -1,7 +1,7 @@
 """The training pipeline, step by step, each step's result kept in the work folder.
 
 ``Pipeline(dataset, work, settings)`` runs ``clusters``, ``costs``, ``model``,
-``semantic``, ``export`` and ``report``; each step loads what the steps before it
+``semantic``, ``semantic_comfort``, ``export`` and ``report``; each step loads what the steps before it
 left in ``work/`` and skips itself when its result is there for the same
 settings, so ``rca train all`` resumes where it stopped (mid-step too: every
 epoch is checkpointed).
@@ -34,6 +34,8 @@ from training.settings import TrainSettings
 
 log = logging.getLogger("rca.train")
 PURE = 0.999            # windows all on one class count for the clustering metrics
+RIDE_RATE_HZ = 200.0    # the spectra's sample rate (shared.spectra.windows_from_states)
+RIDE_KNOTS = 21         # of the cost -> ride map in the model's metadata
 SHAPES = ("ramp", "curb")   # weak labels of shape, not surface: not counted for k
 
 
@@ -63,6 +65,7 @@ class Pipeline:
         self.mean, self.std = patch_norm(ds.patches, self.split.train)
         from training.export import commit
         self.commit = commit()          # when training starts, not when the export runs
+        self._ride: dict | None = None
 
     # --- helpers ---------------------------------------------------------------------------
 
@@ -204,37 +207,98 @@ class Pipeline:
                 out[f"spearman_within_{klass}"], out[f"spearman_within_{klass}_p"] = rho, p
         return out
 
-    def semantic(self) -> dict:
-        from training.models import train_semantic
+    def ride_units(self) -> dict:
+        """Costs in ride units: on the held-out windows (one camera view each), a monotone
+        (isotonic) map from the cost model's prediction to the Wk-weighted r.m.s. of the
+        vertical acceleration the chair felt over the window (m/s², at the drives' speed),
+        as the contract's knots (docs/model-contract.md)."""
+        if self._ride is None:
+            from sklearn.isotonic import IsotonicRegression
 
-        key = self.s.digest("dataset", "texture", "clusters", "costs", "semantic")
+            from shared.comfort import spectrum_weighted_rms
+            from shared.spectra import bins
+
+            cols, test = self.ds.columns, self.split.test
+            rows = self._window_rows(test[cols["view"][test] == "camera"])
+            pred = self.model()["pred_cost"][rows]
+            wk = spectrum_weighted_rms(self.ds.spectra[rows, -bins():], RIDE_RATE_HZ)
+            fit = IsotonicRegression(out_of_bounds="clip").fit(pred, wk)
+            knots = np.linspace(0.0, 1.0, RIDE_KNOTS)
+            self._ride = {"measure": "Wk-weighted r.m.s. of the vertical acceleration, m/s^2, "
+                          "at the training drives' speed",
+                          "cost": [round(float(k), 4) for k in knots],
+                          "value": [round(float(v), 4) for v in fit.predict(knots)],
+                          "windows": int(len(rows)),
+                          "spearman": _spearman(pred, wk)[0]}
+        return self._ride
+
+    def ride_cost(self, cost: np.ndarray) -> np.ndarray:
+        """Model costs in ride units: the ride measure over ``RIDE_FULL_SCALE``, in [0, 1]."""
+        from shared.comfort import RIDE_FULL_SCALE
+
+        r = self.ride_units()
+        return np.clip(np.interp(cost, r["cost"], r["value"]) / RIDE_FULL_SCALE, 0.0, 1.0)
+
+    def semantic(self) -> dict:
+        """The paper's semantic baseline: a classifier of urban-scene classes, the weak labels
+        mapped through ``urban.classes``; each class costs its traversal difficulty by human
+        assessment (``services.terrain.config.HUMAN_ASSESSMENT``), nothing learned."""
+        from services.terrain.config import HUMAN_ASSESSMENT
+
+        key = self.s.digest("dataset", "semantic", "urban")
         if (state := self._cached("semantic.pt", key)) is not None:
             return state
-        if len(self.classes) < 2:
-            raise DatasetError("the semantic baseline needs weak labels of two classes or more "
+        table = self.s.urban.classes
+        unmapped = sorted(set(self.classes) - set(table))
+        if unmapped:
+            raise DatasetError(f"urban.classes gives no urban-scene class to {unmapped}")
+        labels = np.array([table.get(lab, "") for lab in self.labels])
+        classes = sorted({c for c in labels[self.split.train] if c})
+        lacking = sorted(set(classes) - set(HUMAN_ASSESSMENT))
+        if lacking:
+            raise DatasetError(f"the human-assessment table gives no cost to {lacking}")
+        return self._classifier("semantic", labels, classes, key,
+                                lambda c, rows: HUMAN_ASSESSMENT[c])
+
+    def semantic_comfort(self) -> dict:
+        """The ablation: a classifier of the simulator's ground classes, each costing the
+        mean of RCA's training cost on it in ride units (RCA's cost at class level)."""
+        key = self.s.digest("dataset", "texture", "clusters", "costs", "semantic", "model")
+        if (state := self._cached("semantic_comfort.pt", key)) is not None:
+            return state
+        cost = self.ride_cost(self.costs()["cost"])          # in the units RCA is served in
+        return self._classifier("semantic_comfort", self.labels, self.classes, key,
+                                lambda c, rows: round(float(np.mean(cost[rows])), 4))
+
+    def _classifier(self, name: str, labels: np.ndarray, classes: list[str], key: str,
+                    class_cost) -> dict:
+        """Train a patch classifier of ``classes`` on ``labels`` (training rows with one),
+        each class costing ``class_cost(class, its training rows)``; saved as ``name``."""
+        from training.models import train_semantic
+
+        if len(classes) < 2:
+            raise DatasetError("a semantic model needs weak labels of two classes or more "
                                "(sessions with sim/ground_truth)")
-        lookup = {c: i for i, c in enumerate(self.classes)}
-        known = np.array([lab in lookup for lab in self.labels])
-        y = np.array([lookup.get(lab, 0) for lab in self.labels])
+        lookup = {c: i for i, c in enumerate(classes)}
+        known = np.array([lab in lookup for lab in labels])
+        y = np.array([lookup.get(lab, 0) for lab in labels])
         tr = self.split.train[known[self.split.train]]
         x = self.inputs(self.s.semantic.input_size)
-        net, hist = train_semantic(x, y, tr, len(self.classes), self.s, self.work, self.device,
-                                   self.progress)
-        cost = self.costs()["cost"]
-        class_costs = {c: round(float(np.mean(cost[tr][y[tr] == i])), 4)
-                       for i, c in enumerate(self.classes)}
+        net, hist = train_semantic(x, y, tr, len(classes), self.s, self.work, self.device,
+                                   self.progress, name, key)
+        class_costs = {c: class_cost(c, tr[y[tr] == i]) for i, c in enumerate(classes)}
         logits = predict(net, x, "cpu").numpy()
         test = self.split.test[known[self.split.test]
                                & (self.ds.columns["view"][self.split.test] == "camera")]
-        pred_cost = np.array([class_costs[self.classes[i]] for i in logits.argmax(1)], np.float32)
+        pred_cost = np.array([class_costs[classes[i]] for i in logits.argmax(1)], np.float32)
         metrics = {"test_accuracy": float(np.mean(logits[test].argmax(1) == y[test]))
                    if len(test) else float("nan"),
-                   "classes": self.classes, "class_costs": class_costs,
+                   "classes": classes, "class_costs": class_costs,
                    **{k: v for k, v in self._cost_metrics(
-                       np.zeros_like(self.spectra_z), pred_cost, cost).items()
+                       np.zeros_like(self.spectra_z), pred_cost, self.costs()["cost"]).items()
                       if k != "spectrum_mse"}}
-        return self._save("semantic.pt", {"key": key, "net": net.state_dict(),
-                                          "metrics": metrics, "history": hist})
+        return self._save(f"{name}.pt", {"key": key, "net": net.state_dict(),
+                                         "metrics": metrics, "history": hist})
 
     def export(self, out_dir: str | Path) -> dict:
         from training.export import contract_metadata, export
@@ -256,23 +320,26 @@ class Pipeline:
             {"cost": "traversal cost in [0, 1]", "spectrum": "predicted amplitude spectra, "
              "roll rate | pitch rate | accel z, 129 bins each"},
             self.ds.digest, _finite(metrics), asdict(s), self.commit,
-            **{"rca.cost_table": self.costs()["table"], "rca.grounds": self.ds.info["classes"]})
+            **{"rca.cost_table": self.costs()["table"], "rca.grounds": self.ds.info["classes"],
+               "rca.ride_units": _finite(self.ride_units())})
         results["rca"] = export(served, out / "rca.onnx", ["cost", "spectrum"],
                                 s.model.input_size, meta,
                                 self.inputs(s.model.input_size)[probe_rows])
         if len(self.classes) >= 2:
-            sm = self.semantic()
-            snet = SemanticNet(len(self.classes))
-            snet.load_state_dict(sm["net"])
-            meta = contract_metadata(
-                "semantic", patch, s.semantic.input_size, self.mean, self.std,
-                {"logits": "terrain class scores"}, self.ds.digest, _finite(sm["metrics"]),
-                asdict(s), self.commit, **{"rca.classes": self.classes,
-                              "rca.class_costs": sm["metrics"]["class_costs"],
-                              "rca.grounds": self.ds.info["classes"]})
-            results["semantic"] = export(snet, out / "semantic.onnx", ["logits"],
-                                         s.semantic.input_size, meta,
-                                         self.inputs(s.semantic.input_size)[probe_rows])
+            for name, step in (("semantic", self.semantic),
+                               ("semantic-comfort", self.semantic_comfort)):
+                sm = step()
+                snet = SemanticNet(len(sm["metrics"]["classes"]))
+                snet.load_state_dict(sm["net"])
+                meta = contract_metadata(
+                    "semantic", patch, s.semantic.input_size, self.mean, self.std,
+                    {"logits": "terrain class scores"}, self.ds.digest, _finite(sm["metrics"]),
+                    asdict(s), self.commit, **{"rca.classes": sm["metrics"]["classes"],
+                                               "rca.class_costs": sm["metrics"]["class_costs"],
+                                               "rca.grounds": self.ds.info["classes"]})
+                results[name] = export(snet, out / f"{name}.onnx", ["logits"],
+                                       s.semantic.input_size, meta,
+                                       self.inputs(s.semantic.input_size)[probe_rows])
         for name in results:
             path = out / f"{name}.onnx"
             results[name]["bytes"] = path.stat().st_size
@@ -284,9 +351,10 @@ class Pipeline:
         summary = {"split": self.split.how, "train_samples": int(len(self.split.train)),
                    "test_samples": int(len(self.split.test)), "device": str(self.device),
                    "clusters": self.clusters()["metrics"], "costs": self.costs()["metrics"],
-                   "model": self.model()["metrics"]}
+                   "model": self.model()["metrics"], "ride_units": self.ride_units()}
         if len(self.classes) >= 2:
             summary["semantic"] = self.semantic()["metrics"]
+            summary["semantic-comfort"] = self.semantic_comfort()["metrics"]
         if not world().main:              # the models and the report: rank 0 writes them
             return summary
         summary["export"] = self.export(out_dir)

@@ -70,6 +70,7 @@ def _plot_training(pipe, summary: dict, figs: Path) -> None:
             "cost model": pipe.model()["history"]}
     if "semantic" in summary:
         hist["semantic"] = pipe.semantic()["history"]
+        hist["semantic-comfort"] = pipe.semantic_comfort()["history"]
     fig, axes = plt.subplots(1, len(hist), figsize=(4 * len(hist), 3.2))
     for ax, (name, h) in zip(np.atleast_1d(axes), hist.items()):
         for key in h[0] if h else []:
@@ -122,10 +123,13 @@ def _metrics_lines(ds, summary: dict) -> list[str]:
         f"({_fmt(model.get('spearman_within_gravel_p'))}) | |",
         f"| Spearman within grass (p) | {_fmt(model.get('spearman_within_grass'))} "
         f"({_fmt(model.get('spearman_within_grass_p'))}) | |"]
-    if "semantic" in summary:
-        sm = summary["semantic"]
-        lines.append(f"| semantic baseline accuracy | {_fmt(sm['test_accuracy'], True)} | |")
-        lines.append(f"| semantic Spearman per region | {_fmt(sm.get('spearman_regions'))} | |")
+    for name in ("semantic", "semantic-comfort"):
+        if name in summary:
+            sm = summary[name]
+            lines.append(f"| {name} accuracy ({len(sm['classes'])} classes) | "
+                         f"{_fmt(sm['test_accuracy'], True)} | |")
+            lines.append(f"| {name} Spearman per region | {_fmt(sm.get('spearman_regions'))} "
+                         f"| |")
     return lines
 
 
@@ -136,7 +140,15 @@ def _model_lines(summary: dict) -> list[str]:
     for name, e in summary["export"].items():
         lines.append(f"| {name}.onnx | {e['bytes']} | {e['latency_ms']} | "
                      f"{max(e['max_abs_diff'].values()):.2e} |")
-    if "semantic" in summary:
-        lines += ["", "Semantic class costs (mean RCA cost of the class): "
-                  + ", ".join(f"{k} {v}" for k, v in summary["semantic"]["class_costs"].items())]
+    if "ride_units" in summary:
+        r = summary["ride_units"]
+        lines += ["", f"RCA's costs in ride units ({r['measure']}; isotonic on {r['windows']} "
+                  f"held-out windows, Spearman {_fmt(r['spearman'])}): " + ", ".join(
+                      f"{c} → {v}" for c, v in zip(r["cost"][::4], r["value"][::4]))]
+    for name, how in (("semantic", "human assessment"),
+                      ("semantic-comfort", "the mean RCA training cost of the class, "
+                                           "in ride units")):
+        if name in summary:
+            lines += ["", f"{name} class costs ({how}): " + ", ".join(
+                f"{k} {v}" for k, v in summary[name]["class_costs"].items())]
     return lines

@@ -64,6 +64,19 @@ class SemanticSettings:         # the supervised baseline
 
 
 @dataclass
+class UrbanSettings:            # the paper's semantic baseline: urban-scene classes
+    #: each weak label (the simulator's ground class) to the Cityscapes class a network
+    #: trained on urban scenes would give it (Cordts 2016's definitions: a road is "part of
+    #: ground on which cars usually drive", a sidewalk "delimiting the road" for pedestrians,
+    #: terrain "grass, all kinds of horizontal vegetation, soil or sand", vegetation the
+    #: vertical kind: trees, hedges, shrubs).  The grounds kept out of training (setts,
+    #: mulch) are not named: a model's metadata names no ground it has not seen.
+    classes: dict[str, str] = field(default_factory=lambda: {
+        "asphalt": "road", "concrete": "sidewalk", "pavers": "sidewalk", "tactile": "sidewalk",
+        "ramp": "sidewalk", "curb": "sidewalk", "grass": "terrain", "gravel": "terrain"})
+
+
+@dataclass
 class TrainSettings:
     dataset: DatasetSettings = field(default_factory=DatasetSettings)
     texture: TextureSettings = field(default_factory=TextureSettings)
@@ -71,6 +84,7 @@ class TrainSettings:
     costs: CostSettings = field(default_factory=CostSettings)
     model: ModelSettings = field(default_factory=ModelSettings)
     semantic: SemanticSettings = field(default_factory=SemanticSettings)
+    urban: UrbanSettings = field(default_factory=UrbanSettings)
     seed: int = 0
     holdout: str = ""           # session held out for the metrics ("" = the last one)
 

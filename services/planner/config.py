@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
+from shared.comfort import COMFORTABLE_RIDE, RIDE_FULL_SCALE
 from shared.config import Section
 
 
@@ -11,6 +12,11 @@ class PlannerSettings(Section):
     rate_hz: float = Field(default=20.0, gt=0, description="cmd_vel rate, sensor time")
     vehicle_width: float = Field(default=0.70, gt=0, description="m")
     margin: float = Field(default=0.10, ge=0, description="m on each side")
+    wheels: list[tuple[float, float]] = Field(
+        default_factory=lambda: [(0.0, 0.28), (0.0, -0.28), (0.45, 0.22), (0.45, -0.22)],
+        min_length=1, description=(
+            "m: each wheel's contact point (x, y) in base_link, where the ride is felt: the "
+            "default chair's drive wheels on the axle, its castors 0.45 m ahead"))
     path_length: float = Field(default=3.0, gt=0.5, description="m, at path scale 1")
     max_speed: float = Field(default=1.0, gt=0)
     min_speed: float = Field(default=0.25, ge=0, description="on the costliest ground")
@@ -21,9 +27,15 @@ class PlannerSettings(Section):
     max_yaw_jerk: float = Field(default=6.0, gt=0, description="rad/s^3")
     stop_accel: float = Field(default=1.2, gt=0, description="m/s^2 when stopping for safety")
     stop_jerk: float = Field(default=6.0, gt=0, description="m/s^3 when stopping for safety")
-    comfort_weight: float = Field(default=4.0, ge=0, description="cost along the path")
+    comfort_weight: float = Field(default=round(RIDE_FULL_SCALE / COMFORTABLE_RIDE, 2), ge=0,
+                                  description=(
+        "per unit of cost (ride units: 1 = 2 m/s² Wk r.m.s., docs/model-contract.md), what a "
+        "metre of ground costs over a metre of ideal ground, for the route and the local "
+        "paths alike: a metre that rides at 0.315 m/s², where ISO 2631-1's 'not "
+        "uncomfortable' ends, counts as two (2 / 0.315 = 6.35)"))
     dir_weight: float = Field(default=1.0, ge=0, description="toward the goal, per rad")
-    unknown_cost: float = Field(default=0.4, ge=0, le=1)
+    unknown_cost: float = Field(default=0.4, ge=0, le=1, description=(
+        "cost of a cell never seen, for the local paths (0.8 m/s²: 'fairly uncomfortable')"))
     obstacle_height: float = Field(default=0.15, gt=0, description="m above the ground")
     max_step: float = Field(default=0.05, gt=0, description="m: a step the chair cannot climb")
     memory_size: float = Field(default=16.0, gt=2, description="m, square, around the chair")
@@ -35,7 +47,8 @@ class PlannerSettings(Section):
         "s of sensor time without coming stall_distance closer to the goal: a stall"))
     stall_distance: float = Field(default=0.5, gt=0, description="m")
     stall_comfort_scale: float = Field(default=0.2, ge=0, le=1, description=(
-        "comfort_weight is scaled by this during a stall, until progress resumes"))
+        "comfort_weight is scaled by this during a stall, until progress resumes and "
+        "stall_time after"))
     final_approach: float = Field(default=1.0, ge=0, description=(
         "m: this close to a goal point, head straight at it when the way is free"))
     cost_smoothing: float = Field(default=0.5, gt=0, le=1, description=(
@@ -46,11 +59,9 @@ class PlannerSettings(Section):
     route_size: float = Field(default=40.0, gt=4, description="m, square: the route memory")
     route_resolution: float = Field(default=0.2, gt=0, description="m per route cell")
     route_rate_hz: float = Field(default=2.0, gt=0, description="route searches, sensor time")
-    route_comfort_weight: float = Field(default=4.0, ge=0, description=(
-        "edge cost = length x (1 + this x comfort cost)"))
     route_unknown_cost: float = Field(default=0.05, ge=0, le=1, description=(
-        "comfort cost of a cell never seen: optimistic (as cheap as smooth ground, "
-        "asphalt 0.03-0.05), so the route looks for a smooth way round before it has seen one"))
+        "comfort cost of a cell never seen: optimistic (as cheap as smooth ground, 0.1 m/s²), "
+        "so the route looks for a smooth way round before it has seen one"))
     route_cost_decay: float = Field(default=120.0, gt=0, description="s a cost is remembered")
     route_obstacle_decay: float = Field(default=600.0, gt=0, description=(
         "s an obstacle is remembered: long, so a dead end stays known while backing out"))

@@ -8,9 +8,11 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
   odometry frame (with the pose at the costmap's stamp), so ground seen a few
   metres back stays known after it leaves the camera's view.  Cells older than
   ``decay_time`` are forgotten (CMU's decayTime); unknown cells stay unknown.
-- **Obstacles from geometry, whatever the backend.**  Points more than
-  ``obstacle_height`` above the ground, or a step higher than ``max_step``
-  within 0.2 m (a curb the chair cannot climb), block a cell.
+- **Obstacles from geometry, whatever the backend.**  Each cell's ground is its
+  lowest return within ``decay_time`` (``on_points``); a step in it higher than
+  ``max_step`` (a curb the chair cannot climb), or a return more than
+  ``obstacle_height`` above the ground around it, blocks a cell.  A lawn whose
+  soil the beams reach is ground.
 - **Route** (after CMU's far planner, ``services/planner/route.py``): twice a
   second of sensor time, the cheapest way to a goal point over a coarse 40 m
   memory of costs and obstacles that outlasts the local one; the local planner
@@ -18,9 +20,10 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
   it has seen and takes a detour it cannot see the end of.
 - **Trajectory library** (after CMU's localPlanner / path_generator): arcs of 5
   curvatures leaving at 25 headings from -90 to +90 degrees, and the route's
-  next metres as one more candidate.  A path is scored on its swept footprint
-  (width + margins): the mean comfort cost (``unknown_cost`` where unknown) and
-  the turn toward the carrot; a path that crosses an obstacle is out.  The
+  next metres as one more candidate.  A path is scored on its wheels' tracks
+  (``wheels``): the worst wheel's comfort cost at each point (``unknown_cost``
+  where unknown), along the path, and the turn toward the carrot; a path whose
+  swept footprint (width + margins) crosses an obstacle is out.  The
   route is followed, and the path chosen last cycle kept, unless another path
   is better by ``switch_margin`` (no weaving between near-equal paths).  Costs
   are smoothed in time as they are fused (``cost_smoothing``).  With nothing
@@ -123,10 +126,12 @@ class PlannerCore:
         self.limits = limits or Limits()
         self.cost = RollingGrid(s.memory_size, s.resolution)
         self.obstacle = RollingGrid(s.memory_size, s.resolution)
+        self.ground = RollingGrid(s.memory_size, s.resolution)   # odom z of the lowest return
         self.paths, self.path_meta = make_library(s.path_length)
         half = s.vehicle_width / 2 + s.margin
         self._lateral = np.arange(-half, half + 1e-9, s.resolution)
-        self._footprints: dict[float, np.ndarray] = {}
+        self._wheel_xy = np.array(s.wheels, np.float64).reshape(-1, 2)
+        self._footprints: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._states: list[m.VehicleState] = []
         self.state: m.VehicleState | None = None
         self.goal: m.Goal | None = None
@@ -136,6 +141,7 @@ class PlannerCore:
         self._next_cycle: int | None = None
         self._best: tuple[float, int | None] = (math.inf, None)
         self._progress_scale = 1.0
+        self._stalled_until: int | None = None
         self.v = Smoother(s.max_accel, s.max_jerk)
         self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
         self.route_memory = RouteMemory(s.route_size, s.route_resolution)
@@ -162,6 +168,7 @@ class PlannerCore:
                                                update={"frame_id": "odom"})})
         self.goal = goal
         self._best = (math.inf, None)        # closest to this goal so far, and when
+        self._stalled_until = None
         self.route, self._next_route, self._last_end = None, None, None
 
     def on_estop(self, msg: m.EStop) -> list[m.Message]:
@@ -174,14 +181,16 @@ class PlannerCore:
             return []
         return self._stop(self.state.header.stamp, self.estop_reason, dt=1.0 / self.s.rate_hz)
 
-    def _pose_at(self, stamp: int):
-        """The state pose (x, y, yaw) at or just before ``stamp`` (the newest if none)."""
-        best = None
+    def _state_at(self, stamp: int) -> m.VehicleState | None:
+        """The state at or just before ``stamp`` (the oldest kept if none; None before any)."""
         for st in reversed(self._states):
             if st.header.stamp <= stamp:
-                best = st
-                break
-        found = best or (self._states[0] if self._states else None)
+                return st
+        return self._states[0] if self._states else None
+
+    def _pose_at(self, stamp: int):
+        """The state pose (x, y, yaw) at or just before ``stamp``, as ``_state_at``."""
+        found = self._state_at(stamp)
         if found is None:
             return None
         return found.position.x, found.position.y, geometry.yaw_of(found.orientation.as_array())
@@ -214,71 +223,80 @@ class PlannerCore:
         return []
 
     def on_points(self, pc: m.PointCloud) -> None:
+        """Obstacles from the points, over a ground that outlasts one scan.
+
+        Each cell's ground is the lowest return it gave within ``decay_time`` (CMU's terrain
+        analysis keeps a low quantile of the returns gathered over time): the beams that
+        reach a lawn's soil between the blades set its ground, a curb's top stays a curb's
+        top.  A cell is blocked where its ground differs from a neighbour's by more than
+        ``max_step`` (a curb the chair cannot climb; a ramp's slope over one cell stays far
+        below it) or a return in it stands more than ``obstacle_height`` above the lowest
+        ground around it (a flowerbed's canopy, a wall)."""
         self.limits.check_points(len(pc.points))
-        pose = self._pose_at(pc.header.stamp)
+        st = self._state_at(pc.header.stamp)
         pts = np.asarray(pc.points, np.float64)
-        if pose is None or not len(pts):
+        if st is None or not len(pts):
             return
-        res = self.s.resolution
-        n = self.obstacle.n
-        c = np.floor(pts[:, 0] / res).astype(np.int64) + n // 2
-        r = np.floor(pts[:, 1] / res).astype(np.int64) + n // 2
-        ok = (c >= 0) & (c < n) & (r >= 0) & (r < n)
-        if not ok.any():
+        p = st.position
+        world = pts @ geometry.quat_to_matrix(st.orientation.as_array()).T + (p.x, p.y, p.z)
+        self._recentre(p.x, p.y)
+        g = self.ground
+        r, c, inside = g.cells(world[:, 0], world[:, 1])
+        if not inside.any():
             return
+        r, c, z = r[inside], c[inside], world[inside, 2]
         # only the window the points cover (and the cells a step or the growth reaches)
-        c0, r0 = max(0, int(c[ok].min()) - 2), max(0, int(r[ok].min()) - 2)
-        w, h = min(n, int(c[ok].max()) + 3) - c0, min(n, int(r[ok].max()) + 3) - r0
-        cell = (r[ok] - r0) * w + (c[ok] - c0)
-        z = pts[ok, 2]
-        count = np.bincount(cell, minlength=h * w)
-        seen = (count > 0).reshape(h, w)
-        mean = (np.bincount(cell, z, minlength=h * w) / np.maximum(count, 1)).reshape(h, w)
+        r0, c0 = max(0, int(r.min()) - 2), max(0, int(c.min()) - 2)
+        r1, c1 = min(g.n, int(r.max()) + 3), min(g.n, int(c.max()) + 3)
+        h, w = r1 - r0, c1 - c0
+        cell = (r - r0) * w + (c - c0)
+        low = np.full(h * w, np.inf)
+        np.minimum.at(low, cell, z)
         flat_top = np.full(h * w, -np.inf)
         np.maximum.at(flat_top, cell, z)
-        top = flat_top.reshape(h, w)
-        # a step: a neighbouring cell (8-neighbourhood) whose mean height differs by more than
-        # max_step; a ramp's slope over one cell stays far below it, a curb does not
-        m_in = np.where(seen, mean, np.nan)
-        padded = np.pad(m_in, 1, constant_values=np.nan)
-        step: np.ndarray = np.zeros((h, w))
-        with np.errstate(invalid="ignore"):
-            for i in range(3):
-                for j in range(3):
-                    if i == 1 and j == 1:
-                        continue
-                    diff = np.abs(padded[i:i + h, j:j + w] - m_in)
-                    step = np.fmax(step, np.nan_to_num(diff, nan=0.0))
-        near = np.hypot(pts[ok, 0], pts[ok, 1]) < 1.5
-        ground = float(np.percentile(z[near], 10)) if near.any() else 0.0   # the ground the chair is on
-        blocked = (step > self.s.max_step) | (top - ground > self.s.obstacle_height)
+        seen = np.isfinite(low).reshape(h, w)
+        window = (slice(r0, r1), slice(c0, c1))
+        stamp = pc.header.stamp
+        fresh = (stamp - g.seen[window] <= int(self.s.decay_time * 1e9)) & (g.seen[window] > 0)
+        ground = np.where(fresh, g.value[window], np.nan)
+        ground = np.where(seen, np.fmin(ground, low.reshape(h, w)), ground)
+        g.value[window][seen] = ground[seen]
+        g.seen[window][seen] = stamp
+        padded = np.pad(ground, 1, constant_values=np.nan)
+        around = [padded[i:i + h, j:j + w] for i in range(3) for j in range(3)]
+        with np.errstate(invalid="ignore"):     # fmax/fmin: NaN (no ground) is left out
+            step = np.nan_to_num(np.fmax.reduce(np.abs(np.array(around) - ground)), nan=0.0)
+            tall = flat_top.reshape(h, w) - np.fmin.reduce(around) > self.s.obstacle_height
+        blocked = (step > self.s.max_step) | tall
         # grown by one cell, so that a path's samples cannot slip through a thin obstacle
         grown = np.pad(blocked, 1)
         blocked = np.max([grown[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
         rows, cols = np.nonzero(seen)
+        wx, wy = g.centre_of(rows + r0, cols + c0)
         flags = blocked[rows, cols]
-        bx = (cols + c0 - n // 2 + 0.5) * res
-        by = (rows + r0 - n // 2 + 0.5) * res
-        wx, wy = _to_odom(pose, bx, by)
-        self._recentre(pose[0], pose[1])
-        self.obstacle.write(wx, wy, flags.astype(np.float32), pc.header.stamp)
-        self.route_memory.add_obstacles(wx, wy, flags, pc.header.stamp)
+        self.obstacle.write(wx, wy, flags.astype(np.float32), stamp)
+        self.route_memory.add_obstacles(wx, wy, flags, stamp)
 
     def _recentre(self, x: float, y: float) -> None:
-        """Every grid follows the chair together, so the local two share their origin and a
-        point's cells are found once for both (``_read``)."""
+        """Every grid follows the chair together, so the local three share their origin and a
+        point's cells are found once for all."""
         self.cost.recentre(x, y)
         self.obstacle.recentre(x, y)
+        self.ground.recentre(x, y)
         self.route_memory.recentre(x, y)
 
-    def _read(self, fx, fy, stamp: int) -> tuple[np.ndarray, np.ndarray]:
-        """(blocked, comfort cost) at odom points, unknown cost where unknown."""
-        decay = int(self.s.decay_time * 1e9)
-        if math.isnan(self.cost.ox):
-            return np.zeros(np.shape(fx), bool), np.full(np.shape(fx), self.s.unknown_cost)
-        cells = self.cost.cells(fx, fy)
-        blocked = self.obstacle.lookup(cells, stamp, decay, default=0.0) > 0.5
-        return blocked, self.cost.lookup(cells, stamp, decay, default=self.s.unknown_cost)
+    def _blocked(self, fx, fy, stamp: int) -> np.ndarray:
+        """Whether each odom point is on an obstacle (unknown: free)."""
+        return self.obstacle.read(fx, fy, stamp, int(self.s.decay_time * 1e9), default=0.0) > 0.5
+
+    def _track_cost(self, wx, wy, stamp: int) -> np.ndarray:
+        """The cost of paths from their wheels' odom contact points (... x points x wheels):
+        at each point the worst wheel's cell, then the mean along the path (the integral
+        over its length, which is the same for every path compared).  A castor on gravel is
+        not averaged away by the clean ground under the rest of the chair."""
+        cost = self.cost.read(wx, wy, stamp, int(self.s.decay_time * 1e9),
+                              default=self.s.unknown_cost)
+        return cost.max(axis=-1).mean(axis=-1)
 
     def _start_over(self) -> None:
         """Time went back (``TIME_JUMP_NS``): forget the memory and the clock, keep the goal,
@@ -375,29 +393,29 @@ class PlannerCore:
             return self.route
         self._next_route = stamp + int(1e9 / s.route_rate_hz)
         self.route = self.route_memory.plan(
-            (x, y), goal, stamp, comfort_weight=s.route_comfort_weight * self._progress_scale,
+            (x, y), goal, stamp, comfort_weight=s.comfort_weight * self._progress_scale,
             unknown_cost=s.route_unknown_cost, clearance=s.vehicle_width / 2 + s.margin,
             cost_decay_ns=int(s.route_cost_decay * 1e9),
             obstacle_decay_ns=int(s.route_obstacle_decay * 1e9), keep=self.route,
-            keep_margin=s.route_switch_margin)
+            keep_margin=s.route_switch_margin, half_track=float(np.abs(self._wheel_xy[:, 1]).max()))
         self.counters["routes" if self.route is not None else "no_route"] += 1
         return self.route
 
     def _progress(self, stamp: int, distance: float | None) -> float:
         """1, or ``stall_comfort_scale`` while the chair has not come ``stall_distance``
-        closer to a goal point for ``stall_time`` of sensor time: comfort must not keep it
-        circling in a cheap pocket it cannot leave comfortably."""
+        closer to a goal point for ``stall_time`` of sensor time, and for ``stall_time``
+        after: comfort must not keep it circling in a cheap pocket it cannot leave
+        comfortably, nor turn it back at the first half metre of the way out."""
         if distance is None:
             return 1.0
         best, since = self._best
         if since is None or distance < best - self.s.stall_distance:
             self._best = (distance, stamp)
-            self._progress_scale = 1.0
         elif stamp - since > self.s.stall_time * 1e9:
             self.counters["stalled_cycles"] += 1
-            self._progress_scale = self.s.stall_comfort_scale
-        else:
-            self._progress_scale = 1.0
+            self._stalled_until = stamp + int(self.s.stall_time * 1e9)
+        stalled = self._stalled_until is not None and stamp < self._stalled_until
+        self._progress_scale = self.s.stall_comfort_scale if stalled else 1.0
         return self._progress_scale
 
     def _choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight):
@@ -409,15 +427,17 @@ class PlannerCore:
             if distance is not None:     # no need to look past the goal
                 n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
             pts = pts[:, :n_pts]
-            foot = self._footprint(scale)[:, :n_pts]           # float32: the hot path
+            foot, wheels = self._footprint(scale)              # float32: the hot path
             c, sn = math.cos(yaw), math.sin(yaw)
+            foot = foot[:, :n_pts]
             fx = x + c * foot[..., 0] - sn * foot[..., 1]
             fy = y + sn * foot[..., 0] + c * foot[..., 1]
-            blocked, cells_cost = self._read(fx, fy, stamp)
-            free = ~blocked.any(axis=(1, 2))
+            free = ~self._blocked(fx, fy, stamp).any(axis=(1, 2))
             if not free.any():
                 continue
-            cost = cells_cost.mean(axis=(1, 2))
+            wheels = wheels[:, :n_pts]
+            cost = self._track_cost(x + c * wheels[..., 0] - sn * wheels[..., 1],
+                                    y + sn * wheels[..., 0] + c * wheels[..., 1], stamp)
             end = pts[:, -1]
             end_dir = np.arctan2(end[:, 1], end[:, 0])
             turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
@@ -443,7 +463,7 @@ class PlannerCore:
         return None
 
     def _route_candidate(self, x, y, yaw, stamp, length: float):
-        """The route's next ``length`` metres in base_link with their mean cost, when its
+        """The route's next ``length`` metres in base_link with their wheels' cost, when its
         swept footprint is free."""
         if self.route is None:
             return None
@@ -454,19 +474,25 @@ class PlannerCore:
         if len(line) < 3 or np.hypot(*line[0]) > 0.5:      # the route starts elsewhere
             return None
         foot = self._sweep(line)
-        fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
-        fx, fy = fx.astype(np.float32), fy.astype(np.float32)
-        blocked, cells_cost = self._read(fx, fy, stamp)
-        if blocked.any():
+        if self._blocked(*_to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp).any():
             return None
-        return line, float(cells_cost.mean())
+        wheels = self._wheels(line)
+        return line, float(self._track_cost(
+            *_to_odom((x, y, yaw), wheels[..., 0], wheels[..., 1]), stamp))
 
-    def _sweep(self, line: np.ndarray) -> np.ndarray:
-        """The swept footprint of a base-frame polyline: points x lateral x 2."""
-        d = np.gradient(line, axis=0)
-        nrm = np.stack([-d[:, 1], d[:, 0]], axis=-1)
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
-        return line[:, None, :] + nrm[:, None, :] * self._lateral[None, :, None]
+    def _sweep(self, lines: np.ndarray) -> np.ndarray:
+        """The swept footprint of base-frame polylines (... x points x 2): ... x points x
+        lateral x 2."""
+        nrm = _normals(lines)
+        return lines[..., None, :] + nrm[..., None, :] * self._lateral[:, None]
+
+    def _wheels(self, lines: np.ndarray) -> np.ndarray:
+        """Each wheel's contact point with base_link on each point of base-frame polylines,
+        heading along them (... x points x 2): ... x points x wheels x 2."""
+        nrm = _normals(lines)
+        tan = np.stack([nrm[..., 1], -nrm[..., 0]], axis=-1)
+        wx, wy = self._wheel_xy[:, :1], self._wheel_xy[:, 1:]
+        return lines[..., None, :] + tan[..., None, :] * wx + nrm[..., None, :] * wy
 
     def _approach(self, x, y, yaw, stamp, dx, dy) -> np.ndarray | None:
         """The last metre: straight at the goal (base frame points) when that line is free.
@@ -477,24 +503,19 @@ class PlannerCore:
         t = np.linspace(0.0, 1.0, n)
         line = np.column_stack([bx * t, by * t])
         foot = self._sweep(line)
-        fx, fy = _to_odom((x, y, yaw), foot[..., 0], foot[..., 1])
-        blocked = self.obstacle.read(fx.astype(np.float32), fy.astype(np.float32), stamp,
-                                     int(self.s.decay_time * 1e9), default=0.0) > 0.5
+        blocked = self._blocked(*_to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp)
         return None if blocked.any() else line
 
-    def _footprint(self, scale: float) -> np.ndarray:
-        """The swept footprint of every path at a scale (paths x points x lateral x 2),
-        in base_link: built once, it only moves with the chair."""
-        foot = self._footprints.get(scale)
-        if foot is None:
+    def _footprint(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """The swept footprint (paths x points x lateral x 2) and the wheels' contact points
+        (paths x points x wheels x 2) of every path at a scale, in base_link: built once,
+        they only move with the chair."""
+        found = self._footprints.get(scale)
+        if found is None:
             pts = self.paths * scale
-            d = np.diff(np.concatenate([np.zeros((len(pts), 1, 2)), pts], axis=1), axis=1)
-            nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-            nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
-            foot = pts[:, :, None, :] + nrm[:, :, None, :] * self._lateral[None, None, :, None]
-            foot = foot.astype(np.float32)
-            self._footprints[scale] = foot
-        return foot
+            found = (self._sweep(pts).astype(np.float32), self._wheels(pts).astype(np.float32))
+            self._footprints[scale] = found
+        return found
 
     def _pursue(self, path: np.ndarray, mean_cost: float, distance):
         s = self.s
@@ -528,7 +549,14 @@ class PlannerCore:
                                costmap_stamp=self.last_costmap)
 
 
-def _to_odom(pose, bx, by):
+def _normals(lines: np.ndarray) -> np.ndarray:
+    """Unit normals, to the left of travel, along base-frame polylines (... x points x 2)."""
+    d = np.gradient(lines, axis=-2)
+    nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    return nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
+
+
+def _to_odom(pose, bx, by) -> tuple[np.ndarray, np.ndarray]:
     x, y, yaw = pose
     c, s = math.cos(yaw), math.sin(yaw)
     bx, by = np.asarray(bx, float), np.asarray(by, float)

@@ -6,7 +6,8 @@ every point cloud far longer than the local planner's 16 m grid: costs for
 ``route_cost_decay``, obstacles for ``route_obstacle_decay`` (longer, so a dead
 end stays known while the chair backs out of it).  The search is
 scikit-image's ``MCP_Geometric`` (Dijkstra on the 8-connected grid): an edge
-costs its length x (1 + w · comfort cost); a cell within the chair's half width
+costs its length x (1 + w · comfort cost), a cell's cost the worst within the chair's
+half track; a cell within the chair's half width
 of an obstacle (or a step it cannot climb) is impassable; a cell never seen
 costs the optimistic ``route_unknown_cost``.  Its grid staircase is pulled straight where
 that costs no more, and it is handed to the local planner, which steers toward a carrot a few metres along it.
@@ -75,7 +76,7 @@ class RouteMemory:
     def plan(self, start: tuple[float, float], goal: tuple[float, float], stamp: int, *,
              comfort_weight: float, unknown_cost: float, clearance: float, cost_decay_ns: int,
              obstacle_decay_ns: int, keep: Route | None = None,
-             keep_margin: float = 0.15) -> Route | None:
+             keep_margin: float = 0.15, half_track: float = 0.0) -> Route | None:
         """The cheapest route from ``start`` to ``goal`` (clamped into the memory), or None
         when the goal cannot be reached over what is known.  ``keep``: the route followed so
         far, kept (from the chair on) while it is still passable and costs at most
@@ -86,6 +87,10 @@ class RouteMemory:
         comfort = grid.fresh(stamp, cost_decay_ns)
         comfort = np.where(np.isfinite(comfort), comfort, unknown_cost).astype(np.float32)
         comfort = cv2.blur(comfort, (3, 3))                 # one cell's noise is not a detour
+        reach = int(round(half_track / self.res))
+        if reach:
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1))
+            comfort = cv2.dilate(comfort, disc)             # grey-level: the worst within it
         blocked = np.nan_to_num(self.obstacle.fresh(stamp, obstacle_decay_ns), nan=0.0) > 0.5
         free = cv2.distanceTransform((~blocked).astype(np.uint8), cv2.DIST_L2, 3) * self.res
         costs = 1.0 + comfort_weight * comfort.astype(np.float64)

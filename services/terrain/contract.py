@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from shared.comfort import RIDE_FULL_SCALE
+
 CONTRACT = "1"
 REQUIRED = ("rca.contract", "rca.kind", "rca.patch_size", "rca.input_size", "rca.normalization",
             "rca.outputs")
@@ -32,12 +34,18 @@ class TerrainModel:
     class_costs: dict[str, float]
     metadata: dict[str, str]
     session: Any                  # onnxruntime.InferenceSession
+    #: an rca model's ``rca.ride_units`` knots (cost, m/s²), or None: costs served as they are
+    ride: tuple[np.ndarray, np.ndarray] | None = None
 
     def run(self, patches: np.ndarray) -> np.ndarray:
-        """N x 3 x S x S normalised patches -> N costs in [0, 1]."""
+        """N x 3 x S x S normalised patches -> N costs in [0, 1] (in ride units where the
+        model carries its map: the ride measure over ``RIDE_FULL_SCALE``)."""
         if self.kind == "rca":
             (cost,) = self.session.run(["cost"], {"patches": patches})
-            return np.clip(cost[:, 0], 0.0, 1.0).astype(np.float32)
+            cost = np.clip(cost[:, 0], 0.0, 1.0)
+            if self.ride is not None:
+                cost = np.clip(np.interp(cost, *self.ride) / RIDE_FULL_SCALE, 0.0, 1.0)
+            return cost.astype(np.float32)
         (logits,) = self.session.run(["logits"], {"patches": patches})
         table = np.array([self.class_costs[c] for c in self.classes], np.float32)
         return table[np.argmax(logits, axis=1)]
@@ -62,7 +70,8 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
     classes, costs = _check_outputs(path, session, kind, meta, class_costs)
     model = TerrainModel(path=str(p), model_id=f"{p.name}@{hashlib.sha256(data).hexdigest()[:12]}",
                          kind=kind, patch_size=patch, input_size=size, mean=mean, std=std,
-                         classes=classes, class_costs=costs, metadata=meta, session=session)
+                         classes=classes, class_costs=costs, metadata=meta, session=session,
+                         ride=_ride_units(path, meta) if kind == "rca" else None)
     _check_test_run(path, session, kind, size)
     model.run(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
     return model
@@ -106,6 +115,27 @@ def _check_metadata(path: str, meta: dict[str, str]):
     if patch < 8 or size < 4 or not np.all(std > 0):
         raise ContractError(f"{path}: patch_size, input_size and std must be positive")
     return kind, patch, size, mean, std
+
+
+def _ride_units(path: str, meta: dict[str, str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """``rca.ride_units``, where present: knots ``cost`` (rising from 0 to 1) and ``value``
+    (the ride measure, m/s², never falling), two or more of each."""
+    if "rca.ride_units" not in meta:
+        return None
+    try:
+        r = json.loads(meta["rca.ride_units"])
+        cost = np.array(r["cost"], np.float64)
+        value = np.array(r["value"], np.float64)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ContractError(f"{path}: bad rca.ride_units: {exc}") from None
+    ok = (cost.ndim == 1 and cost.shape == value.shape and len(cost) >= 2
+          and np.all(np.isfinite(cost)) and np.all(np.isfinite(value))
+          and cost[0] == 0.0 and cost[-1] == 1.0 and np.all(np.diff(cost) > 0)
+          and np.all(np.diff(value) >= 0) and value[0] >= 0)
+    if not ok:
+        raise ContractError(f"{path}: rca.ride_units must give knots 'cost' rising from 0 "
+                            f"to 1 and as many 'value's, m/s², never falling")
+    return cost, value
 
 
 def _check_input(path: str, session, size: int) -> None:

@@ -38,7 +38,8 @@ def test_quick_evaluation_writes_every_section(quick):
     for name in ("pmi.png", "runs.csv", "results.json", "scene2_tactile.png"):
         assert (quick / "report" / name).stat().st_size > 100
     results = json.loads((quick / "report" / "results.json").read_text())
-    assert len(results["runs"]) == 3 and all(r["success"] for r in results["runs"])
+    runs = results["runs"]
+    assert len(runs) == len(backend_names()) and all(r["success"] for r in runs)
 
 
 def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
@@ -118,7 +119,7 @@ def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
 
     folder = quick / "report" / "videos"
     videos = sorted(folder.glob("video_*.mp4"))
-    assert len(videos) == 3
+    assert len(videos) == len(backend_names())
     for v in videos:
         frames, width, height = read_back(v)
         assert frames > 100 and (width, height) == (960, 512)   # 5 Hz over a ~30 s run
@@ -161,3 +162,18 @@ def test_paired_intervals_say_lower_only_where_they_exclude_zero():
     assert pairs["semantic"]["PMI z"]["low"] < 0 < pairs["semantic"]["PMI z"]["high"]
     few = ev.paired([_result("s", "rca", 0, 1.0), _result("s", "geometric", 0, 2.0)])
     assert few["s"]["geometric"]["PMI z"]["verdict"].startswith("n/a")
+
+
+def test_the_targets_compare_rca_with_the_paper_baselines_and_report_the_ablations():
+    """An ablation that rides smoother than RCA is reported, not a missed target: the
+    targets are RCA against the paper's two baselines."""
+    results = []
+    for seed in range(5):
+        results += [_result("s", "rca", seed, 1.0 + 0.05 * seed),
+                    _result("s", "geometric", seed, 2.0 + 0.07 * seed),
+                    _result("s", "semantic", seed, 1.5 + 0.06 * seed),
+                    _result("s", "semantic-comfort", seed, 0.5 + 0.05 * seed)]
+    pairs = ev.paired(results)
+    check = ev.targets(ev.summarise(results), pairs)
+    assert pairs["s"]["semantic-comfort"]["PMI z"]["verdict"] == "higher"   # reported
+    assert check["rca_lower_ci"]["z"] == ["s"]

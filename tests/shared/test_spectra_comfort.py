@@ -138,6 +138,21 @@ def test_weighted_rms_of_a_sine_is_its_rms_times_the_gain():
     assert vdv(x, rate) == pytest.approx((3 / 8 * peak ** 4 * 20) ** 0.25, rel=1e-2)
 
 
+def test_the_weighted_rms_of_a_window_from_its_spectrum_is_the_time_domain_one():
+    """Parseval over a window's amplitude spectrum (the training's ride measure) gives what
+    the weighted signal gives, for a sine off any bin, a step and noise."""
+    from shared.comfort import spectrum_weighted_rms, weighted_rms
+
+    rate = 200.0
+    t = np.arange(WINDOW) / rate
+    rng = np.random.default_rng(3)
+    signals = [1.5 * np.sin(2 * np.pi * 6.3 * t), np.where(t > 0.6, 0.8, 0.0),
+               rng.normal(0, 0.4, WINDOW)]
+    for x in signals:
+        got = spectrum_weighted_rms(amplitude_spectrum(x[:, None]), rate)
+        assert got == pytest.approx(weighted_rms(x, rate), rel=1e-5)
+
+
 def test_the_offline_fit_gives_the_streaming_session_pmi_and_a_robust_one_below_it():
     from shared.comfort import AXES, aj_series, pmi, robust_pmi
 

@@ -43,8 +43,8 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
     ts = TerrainSettings()
     frames = load_session(session)
     cam = PinholeCamera.from_settings(load_config(env={}).camera)
-    for kind in ("rca", "semantic"):
-        backend = make_backend(kind, ts, str(trained / f"{kind}.onnx"))
+    for name, kind in (("rca", "rca"), ("semantic", "semantic"), ("semantic-comfort", "semantic")):
+        backend = make_backend(name, ts, str(trained / f"{name}.onnx"))
         core = TerrainCore(ts, cam, backend)
         image_cost, costmap = core.on_image(frames.frames[-1][1])
         assert np.all((image_cost.cost >= 0) & (image_cost.cost <= 1))
@@ -52,7 +52,8 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
         meta = backend.model.metadata
         assert meta["rca.kind"] == kind and len(meta["rca.data_digest"]) == 64
     report = (trained / "report.md").read_text()
-    for part in ("clustering NMI", "spectrum MSE", "semantic baseline accuracy", "rca.onnx",
+    for part in ("clustering NMI", "spectrum MSE", "| semantic accuracy", "rca.onnx",
+                 "semantic-comfort accuracy", "class costs (human assessment)",
                  "report/features.png"):
         assert part in report
     assert (trained / "report" / "features.png").stat().st_size > 1000

@@ -30,7 +30,8 @@ def eval_config(path: str | None, models: str | None):
     cfg = load_config(path)
     if models:
         table = cfg.sections.setdefault("terrain", {}).setdefault("models", {})
-        table.update({b: str(Path(models) / f"{b}.onnx") for b in ("rca", "semantic")})
+        table.update({b: str(Path(models) / f"{b}.onnx")
+                      for b in ("rca", "semantic", "semantic-comfort")})
     return cfg
 
 
@@ -53,7 +54,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None,
                         help=f"vehicle config every core is built from (default: "
                              f"$RCA_CONFIG, else {DEFAULT_CONFIG} where it exists)")
-    parser.add_argument("--models", help="folder of rca.onnx and semantic.onnx (default: the "
+    parser.add_argument("--models", help="folder of rca.onnx, semantic.onnx and "
+                        "semantic-comfort.onnx (default: the "
                         "config's [terrain.models])")
     parser.add_argument("--limit", type=float, default=120.0, help="sim seconds per run")
     parser.add_argument("--transport", choices=["lockstep", "zenoh"], default="lockstep",

@@ -1,7 +1,7 @@
 """``rca train``: the RCA method from recorded sessions to ONNX models.
 
     rca train all SESSIONS... -o models/ [--profile paper|quick] [--device auto]
-    rca train clusters|costs|model|semantic --data DATASET --work WORK
+    rca train clusters|costs|model|semantic|semantic_comfort --data DATASET --work WORK
 
 Any of them runs on several processes, GPUs or machines under ``torchrun``
 (DistributedDataParallel, ``training/distributed.py``):
@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-STEPS = ("clusters", "costs", "model", "semantic")
+STEPS = ("clusters", "costs", "model", "semantic", "semantic_comfort")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -30,7 +30,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="step", required=True, metavar="STEP")
-    p = sub.add_parser("all", help="dataset, clusters, costs, model, semantic, export, report")
+    p = sub.add_parser("all", help="dataset, clusters, costs, model, semantic, semantic_comfort, export, report")
     p.add_argument("sessions", nargs="+", help="recorded MCAP sessions")
     p.add_argument("-o", "--out", required=True, help="where the models and report go")
     p.add_argument("--work", help="checkpoints and the dataset (default: OUT/work)")
@@ -69,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
             pipe = Pipeline(ds, work, s, args.device, not args.no_progress)
             summary = pipe.all(args.out)
             if main:
-                print(f"wrote {args.out}/rca.onnx, {args.out}/semantic.onnx and "
-                      f"{args.out}/report.md in {summary['seconds']} s")
+                print(f"wrote {', '.join(f'{args.out}/{n}.onnx' for n in summary['export'])} "
+                      f"and {args.out}/report.md in {summary['seconds']} s")
             return 0
         pipe = Pipeline(datasets.load(args.data), args.work, s, args.device,
                         not args.no_progress)

@@ -2,9 +2,13 @@
 
 A backend module defines a :class:`Backend` and registers a factory for it::
 
-    @register_backend("geometric", colour=(60, 170, 40))
+    @register_backend("geometric", colour=(60, 170, 40), role="baseline")
     def make(settings: TerrainSettings, model_path: str | None) -> Backend:
         return GeometricBackend(settings)
+
+``role`` says what the evaluation compares it as: ``method`` (RCA), ``baseline`` (the
+paper's: RCA must beat these) or ``ablation`` (reported beside them, to show what part of
+RCA does the work).
 
 Every module of this package is imported the first time the registry is read
 (LeRobot's lazy factory), so a new backend is one file here plus its test: the
@@ -61,19 +65,26 @@ class Registration:
     make: Factory
     colour: tuple[int, int, int]     # BGR, for pictures and figures
     doc: str
+    role: str = "baseline"
 
 
 _REGISTRY: dict[str, Registration] = {}
 _discovered = False
 
 
-def register_backend(name: str, *, colour: tuple[int, int, int]) -> Callable[[Factory], Factory]:
+ROLES = ("method", "baseline", "ablation")
+
+
+def register_backend(name: str, *, colour: tuple[int, int, int],
+                     role: str = "baseline") -> Callable[[Factory], Factory]:
     """Register ``make(settings, model_path) -> Backend`` under ``name``."""
+    if role not in ROLES:
+        raise ValueError(f"terrain backend {name!r}: role must be one of {ROLES}, not {role!r}")
 
     def add(make: Factory) -> Factory:
         if name in _REGISTRY and _REGISTRY[name].make is not make:
             raise ValueError(f"terrain backend {name!r} is registered twice")
-        _REGISTRY[name] = Registration(name, make, colour, (make.__doc__ or "").strip())
+        _REGISTRY[name] = Registration(name, make, colour, (make.__doc__ or "").strip(), role)
         return make
 
     return add
@@ -89,12 +100,18 @@ def registry() -> dict[str, Registration]:
     return dict(sorted(_REGISTRY.items(), key=lambda kv: ORDER.get(kv[0], len(ORDER))))
 
 
-#: the paper's order in tables and figures; other backends follow by name
-ORDER = {"rca": 0, "semantic": 1, "geometric": 2}
+#: the paper's order in tables and figures, then the ablations; other backends follow by name
+ORDER = {"rca": 0, "semantic": 1, "geometric": 2, "semantic-comfort": 3, "roughness": 4}
 
 
 def backend_names() -> tuple[str, ...]:
     return tuple(registry())
+
+
+def role(name: str) -> str:
+    """``method``, ``baseline`` or ``ablation``; a backend not registered here is a baseline."""
+    reg = registry().get(name)
+    return reg.role if reg else "baseline"
 
 
 def make_backend(name: str, settings: TerrainSettings, model_path: str | None = None) -> Backend:

@@ -1,4 +1,15 @@
-"""``geometric``: the paper's 3-D baseline, costs from the points' height steps and roughness."""
+"""``geometric``: the paper's 3-D baseline, the world as rigid 3-D objects [chao2021].
+
+After CMU's terrain analysis, the usual implementation: the points are binned in 0.2 m
+planar voxels (``planarVoxelSize``), a voxel's ground is the 0.25 quantile of its returns'
+heights (``quantileZ``), and a voxel with a return more than ``obstacle_height`` above its
+ground is an obstacle.  Everything else is ground, costed only by its geometry: the range of
+the ground heights over the voxel and its eight neighbours (a slope, a step), free below
+``ground_height`` (CMU's ``groundHeightThre``, 0.1 m) and rising to 1 at ``obstacle_height``.
+Nothing comes from the scatter of the returns, so a lawn whose soil the beams reach is
+ground like asphalt, and the method "tends to generate a straight-line path wherever
+terrain heights permit" (the paper, of [chao2021]).
+"""
 
 from __future__ import annotations
 
@@ -8,15 +19,16 @@ from services.terrain.backends import Backend, register_backend
 from services.terrain.config import TerrainSettings
 from shared import messages as m
 
-STEP_RADIUS = 0.2   # m: how far around a cell the geometric backend looks for a step
+VOXEL = 0.2        # m: CMU terrainAnalysis planarVoxelSize
+QUANTILE = 0.25    # CMU terrainAnalysis quantileZ: the ground of a voxel
 
 
 class GeometricBackend(Backend):
-    """The paper's 3-D baseline: cost from height steps and roughness of ``sensors/points``,
-    in the spirit of CMU's terrainAnalysis (obstacle 0.15 m, ground 0.10 m)."""
+    """Rigid 3-D: obstacles above ``obstacle_height``, ground costed by slope and steps."""
 
     name = "geometric"
     model_id = "geometric"
+    pixels = None          # geometry only: the frame is not decoded at all
 
     def __init__(self, s: TerrainSettings):
         self.s = s
@@ -24,8 +36,6 @@ class GeometricBackend(Backend):
 
     def on_points(self, msg: m.PointCloud) -> None:
         self.points = np.asarray(msg.points, np.float64)
-
-    pixels = None          # geometry only: the frame is not decoded at all
 
     def patch_costs(self, image, grid):
         return None
@@ -35,42 +45,40 @@ class GeometricBackend(Backend):
         cost = np.full((rows, cols), np.nan, np.float32)
         if self.points is None or not len(self.points):
             return cost
-        p = self.points
-        res = projection.resolution
-        c = np.floor((p[:, 0] - projection.origin_x) / res).astype(np.int64)
-        r = np.floor((p[:, 1] - projection.origin_y) / res).astype(np.int64)
-        ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
-        cell, z = r[ok] * cols + c[ok], p[ok, 2]
-        if not cell.size:
+        p, res = self.points, projection.resolution
+        k = max(1, int(round(VOXEL / res)))                 # costmap cells per voxel side
+        vr, vc = -(-rows // k), -(-cols // k)
+        c = np.floor((p[:, 0] - projection.origin_x) / (res * k)).astype(np.int64)
+        r = np.floor((p[:, 1] - projection.origin_y) / (res * k)).astype(np.int64)
+        ok = (c >= 0) & (c < vc) & (r >= 0) & (r < vr)
+        voxel, z = r[ok] * vc + c[ok], p[ok, 2]
+        if not voxel.size:
             return cost
-        n = np.bincount(cell, minlength=rows * cols)
-        mean = np.bincount(cell, z, minlength=rows * cols) / np.maximum(n, 1)
-        var = np.bincount(cell, z * z, minlength=rows * cols) / np.maximum(n, 1) - mean ** 2
-        top = np.full(rows * cols, -np.inf)
-        low = np.full(rows * cols, np.inf)
-        np.maximum.at(top, cell, z)
-        np.minimum.at(low, cell, z)
-        # a step: the highest point within STEP_RADIUS of the cell over the lowest, so a
-        # curb's edge is an obstacle and the top of the curb, flat, is ground again
-        top2, low2 = top.reshape(rows, cols), low.reshape(rows, cols)
-        k = max(1, int(round(STEP_RADIUS / res)))
-        pad_top = np.pad(top2, k, constant_values=-np.inf)
-        pad_low = np.pad(low2, k, constant_values=np.inf)
-        span = range(2 * k + 1)
-        near_top = np.max([pad_top[i:i + rows, j:j + cols] for i in span for j in span], axis=0)
-        near_low = np.min([pad_low[i:i + rows, j:j + cols] for i in span for j in span], axis=0)
-        step = near_top - near_low
-        rough = np.sqrt(np.maximum(var, 0)).reshape(rows, cols)
+        order = np.lexsort((z, voxel))
+        voxel, z = voxel[order], z[order]
+        count = np.bincount(voxel, minlength=vr * vc)
+        has = count > 0
+        first = np.searchsorted(voxel, np.arange(vr * vc))
+        ground = np.full(vr * vc, np.nan)
+        ground[has] = z[first[has] + (QUANTILE * (count[has] - 1)).astype(np.int64)]
+        top = np.full(vr * vc, -np.inf)
+        np.maximum.at(top, voxel, z)
+        g = ground.reshape(vr, vc)
+        hi = np.pad(np.nan_to_num(g, nan=-np.inf), 1, constant_values=-np.inf)
+        lo = np.pad(np.nan_to_num(g, nan=np.inf), 1, constant_values=np.inf)
+        near_hi = np.max([hi[i:i + vr, j:j + vc] for i in range(3) for j in range(3)], axis=0)
+        near_lo = np.min([lo[i:i + vr, j:j + vc] for i in range(3) for j in range(3)], axis=0)
         s = self.s
-        value = np.clip(np.maximum((step - 0.02) / (s.ground_height - 0.02),
-                                   rough / s.roughness_scale) * 0.9, 0, 0.9)
-        value[step >= s.obstacle_height] = 1.0
-        known = n.reshape(rows, cols) > 0
-        cost[known] = value[known]
+        value = np.clip((near_hi - near_lo - s.ground_height)
+                        / (s.obstacle_height - s.ground_height), 0.0, 1.0)
+        value[(top - ground).reshape(vr, vc) > s.obstacle_height] = 1.0
+        value[~has.reshape(vr, vc)] = np.nan
+        cost[:] = np.repeat(np.repeat(value, k, axis=0), k, axis=1)[:rows, :cols]
         return cost
 
 
 @register_backend("geometric", colour=(60, 170, 40))
 def make_geometric(settings: TerrainSettings, model_path: str | None) -> Backend:
-    """Height steps and roughness from ``sensors/points`` (paper baseline; needs no model)."""
+    """Rigid 3-D from ``sensors/points``: obstacles, and ground costed by slope and steps
+    (paper baseline; needs no model)."""
     return GeometricBackend(settings)

@@ -1,4 +1,5 @@
-"""``rca`` and ``semantic``: an ONNX model under the model contract (docs/model-contract.md)."""
+"""``rca``, ``semantic`` and ``semantic-comfort``: an ONNX model under the model contract
+(docs/model-contract.md)."""
 
 from __future__ import annotations
 
@@ -30,30 +31,40 @@ class ModelBackend(Backend):
         return self.model.run(self.patches(image, grid))
 
 
-def load_model_backend(kind: str, settings: TerrainSettings,
-                       model_path: str | None) -> ModelBackend:
-    """The configured (or given) model of ``kind``, checked against the contract."""
+def load_model_backend(name: str, kind: str, settings: TerrainSettings, model_path: str | None,
+                       class_costs: dict[str, float] | None = None) -> ModelBackend:
+    """The model configured for backend ``name`` (or the one given), of ``kind``, checked
+    against the contract; ``class_costs`` over a semantic model's own table."""
     from services.terrain.contract import ContractError, load
 
-    path = model_path or settings.models.get(kind)
+    path = model_path or settings.models.get(name)
     if not path:
-        raise ContractError(f"no model configured for {kind} ([terrain.models] {kind} = PATH)")
-    model = load(path, settings.threads, settings.class_costs or None)
+        raise ContractError(f"no model configured for {name} ([terrain.models] {name} = PATH)")
+    model = load(path, settings.threads, class_costs)
     if model.kind != kind:
         raise ContractError(f"{path}: is a {model.kind} model, not {kind}")
     if model.patch_size != settings.patch_size:
         raise ContractError(f"{path}: made for {model.patch_size} px patches, the service "
                             f"cuts {settings.patch_size}")
-    return ModelBackend(kind, model)
+    return ModelBackend(name, model)
 
 
-@register_backend("rca", colour=(220, 110, 30))
+@register_backend("rca", colour=(220, 110, 30), role="method")
 def make_rca(settings: TerrainSettings, model_path: str | None) -> Backend:
     """The learned ride-comfort cost of each patch (the paper's method)."""
-    return load_model_backend("rca", settings, model_path)
+    return load_model_backend("rca", "rca", settings, model_path)
 
 
 @register_backend("semantic", colour=(40, 40, 220))
 def make_semantic(settings: TerrainSettings, model_path: str | None) -> Backend:
-    """A supervised patch classifier whose classes map to fixed costs (paper baseline)."""
-    return load_model_backend("semantic", settings, model_path)
+    """Urban-scene classes (road, sidewalk, terrain, vegetation), each costing its traversal
+    difficulty from the human-assessment table ``[terrain] class_costs`` (paper baseline)."""
+    return load_model_backend("semantic", "semantic", settings, model_path,
+                              settings.class_costs)
+
+
+@register_backend("semantic-comfort", colour=(150, 110, 230), role="ablation")
+def make_semantic_comfort(settings: TerrainSettings, model_path: str | None) -> Backend:
+    """The simulator's own ground classes, each costing the mean of RCA's training cost on it
+    (ablation: RCA's cost at class level)."""
+    return load_model_backend("semantic-comfort", "semantic", settings, model_path)

@@ -187,7 +187,9 @@ def test_slower_on_costlier_ground():
 
 
 def test_memory_keeps_a_patch_out_of_view_and_lets_it_decay():
-    core = PlannerCore(PlannerSettings(decay_time=6.0))
+    # no comfort weight: it drives straight across the band (this is about the memory, not
+    # about whether a band of 1.8 m/s² is worth a search for a way round)
+    core = PlannerCore(PlannerSettings(decay_time=6.0, comfort_weight=0.0))
     w = World(cost=lambda x, y: np.where((x > 2) & (x < 3), 0.9, 0.1), core=core)
     w.goal(30.0, 0.0)
     while w.x < 3.5:                              # until the chair has passed x = 3
@@ -218,7 +220,10 @@ def test_heading_goals_and_joystick_directions():
     w = World()
     w.goal(heading=math.pi / 2)                   # north, in odom
     w.step(8)
-    assert w.state == "driving" and w.y > 2.0 and abs(w.x) < 2.0
+    # it turns as its camera shows the ground its wheels will take (the cells beside it
+    # are unknown at the start), then heads north
+    assert w.state == "driving" and w.y > 2.0 and abs(w.x) < 3.0
+    assert abs(w.yaw - math.pi / 2) < 0.3
     w.goal(heading=-math.pi / 2, frame="base_link")   # joystick: to the right of the chair now
     w.step(10)
     assert w.x > 2.0

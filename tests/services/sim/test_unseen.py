@@ -26,7 +26,7 @@ def test_no_training_drive_has_them():
     assert "concrete" in grounds and "asphalt" in grounds
 
 
-@pytest.mark.parametrize("name", ["rca", "semantic"])
+@pytest.mark.parametrize("name", ["rca", "semantic", "semantic-comfort"])
 def test_the_shipped_models_were_not_trained_on_them(name):
     meta = ort.InferenceSession(str(MODELS / f"{name}.onnx"),
                                 providers=["CPUExecutionProvider"]).get_modelmeta()

@@ -18,6 +18,7 @@ from services.terrain.contract import ContractError, load
 from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.camera import PinholeCamera
+from shared.comfort import RIDE_FULL_SCALE
 from shared.config import load_config
 
 CFG = load_config(env={})
@@ -129,6 +130,33 @@ def test_geometric_backend_sees_a_curb(models):
     assert np.isfinite(image_cost.cost).any() and costmap.backend == "geometric"
 
 
+def _geometric_costmap(models, region: dict) -> np.ndarray:
+    """The geometric costmap of the simulator's points, ``region`` from 5 m on (4 m ahead)."""
+    scene = scenarios.parse({"name": "t", "size": [30, 10], "start": [1, 5, 0], "regions": [
+        {"id": "r", "rect": [5.0, 0, 30, 10], **region}]})
+    sim = SimCore(scene, CFG, seed=0, render=False)
+    points = None
+    for _ in range(40):
+        points = next((x for x in sim.step() if isinstance(x, m.PointCloud)), points)
+    backend = GeometricBackend(settings(models))
+    backend.on_points(points)
+    return backend.grid_costs(TerrainCore(settings(models), CAM, backend).projection)
+
+
+def test_geometric_is_rigid_a_lawn_is_ground_a_flowerbed_an_obstacle(models):
+    """The paper's 3-D baseline: a lawn whose soil the beams reach costs what asphalt does
+    (nothing from the scatter of the canopy returns); a 20 cm canopy is costly, and an
+    obstacle wherever a voxel's returns stand 15 cm above its ground (one scan: four
+    returns a voxel)."""
+    lawn = _geometric_costmap(models, {"terrain": "grass", "grass_height": 0.10})
+    bed = _geometric_costmap(models, {"terrain": "grass", "grass_height": 0.20})
+    on_lawn, before = lawn[30:50, 45:55], lawn[30:50, 10:30]
+    assert np.nanmean(on_lawn) < 0.1 and np.nanmean(before) < 0.1
+    on_bed = bed[30:50, 45:55]
+    assert np.nanmean(on_bed) > 0.7 and np.mean(on_bed == 1.0) > 0.3, (np.nanmean(on_bed),
+                                                                      np.mean(on_bed == 1.0))
+
+
 def test_a_swap_under_a_burst_loses_no_frame(models):
     """A swap requested from another thread while frame 20 is inside the backend: frame 20
     still comes from the old backend, every later frame from the new one, none is lost."""
@@ -172,6 +200,24 @@ def test_mismatched_and_garbage_images_are_refused(models):
                        data=b"\xff\xd8 not really a jpeg")
     with pytest.raises(ValueError):
         core.on_image(bad_jpeg)
+
+
+def test_a_model_with_ride_units_serves_its_cost_as_a_ride(tmp_path):
+    """``rca.ride_units`` maps the cost output to m/s² (Wk r.m.s.), served over the 2 m/s²
+    full scale; a map that falls, or whose knots do not span 0..1, is refused."""
+    ride = {"cost": [0.0, 0.5, 1.0], "value": [0.1, 1.0, 3.0]}
+    plain = load(build.brightness_model(tmp_path / "plain.onnx", size=8))
+    mapped = load(build.brightness_model(tmp_path / "ride.onnx", size=8,
+                                         meta={"rca.ride_units": json.dumps(ride)}))
+    x = np.random.default_rng(0).normal(size=(16, 3, 8, 8)).astype(np.float32)
+    raw = plain.run(x)
+    want = np.clip(np.interp(raw, ride["cost"], ride["value"]) / RIDE_FULL_SCALE, 0, 1)
+    np.testing.assert_allclose(mapped.run(x), want, rtol=1e-6)
+    for bad in ({"cost": [0.0, 1.0], "value": [1.0, 0.5]}, {"cost": [0.2, 1.0], "value": [0, 1]},
+                {"cost": [0.0, 1.0], "value": [0.5]}, "not json"):
+        with pytest.raises(ContractError, match="ride_units"):
+            load(build.brightness_model(tmp_path / "bad.onnx", size=8, meta={
+                "rca.ride_units": bad if isinstance(bad, str) else json.dumps(bad)}))
 
 
 def test_contract_violations_are_refused(models, tmp_path):
@@ -221,16 +267,17 @@ def test_a_camera_info_claiming_a_huge_camera_is_refused_before_any_allocation(m
 def test_a_frame_decoded_at_reduced_scale_costs_what_the_full_frame_does(jpeg, distortion):
     """The shipped models take 64 px patches cut from 256 px boxes: the frame is decoded
     (JPEG: libjpeg's DCT scaling) and undistorted at 1/4 scale (1/2 with distortion); the
-    costs (0..1) stay within 0.015 of the full-resolution pipeline, 0.065 with a strongly
-    distorted lens (measured with the models retrained on the world's second pass: 0.013 and
-    0.054, means 0.003 and 0.011; with the models before them 0.009 and 0.043), below the
-    model's own error against the IMU-derived cost (MAE 0.034)."""
-    shipped = TerrainSettings()           # models/rca.onnx and models/semantic.onnx
+    served costs (ride units, 0..1) stay within 0.03 of the full-resolution pipeline, 0.12
+    with a strongly distorted lens (measured with the models in ride units: 0.022 and
+    0.089, means 0.002 and 0.006; the semantic models give the same class for every
+    patch), below the RCA model's own error against the ride the IMU felt (MAE 0.070 in
+    ride units on the held-out windows)."""
+    shipped = TerrainSettings()           # the shipped models (models/)
     cfg = CFG.model_copy(deep=True)
     if distortion:
         cfg.camera.distortion = distortion
     cam = PinholeCamera.from_settings(cfg.camera)
-    for kind in ("rca", "semantic"):
+    for kind in ("rca", "semantic", "semantic-comfort"):
         reduced = TerrainCore(shipped, cam, make_backend(kind, shipped))
         full = TerrainCore(shipped.model_copy(update={"full_resolution": True}), cam,
                            make_backend(kind, shipped))
@@ -242,4 +289,4 @@ def test_a_frame_decoded_at_reduced_scale_costs_what_the_full_frame_does(jpeg, d
                                      lanes_frame(near, far), "rgb8",
                                      jpeg_quality=90 if jpeg else None)
             diffs.append(np.abs(reduced.on_image(img)[0].cost - full.on_image(img)[0].cost))
-        assert np.concatenate(diffs).max() < (0.065 if distortion else 0.015), kind
+        assert np.concatenate(diffs).max() < (0.12 if distortion else 0.03), kind
