@@ -65,6 +65,11 @@ def rpy_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return matrix_to_quat(rpy_to_matrix(roll, pitch, yaw))
 
 
+def planar(pose) -> tuple[float, float, float]:
+    """(x, y, yaw) of a ``messages.Pose``."""
+    return pose.position.x, pose.position.y, yaw_of(pose.orientation.as_array())
+
+
 def yaw_of(q) -> float:
     x, y, z, w = q
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

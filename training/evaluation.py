@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from services.sim.core import wheel_share
+from shared import geometry
 from shared.comfort import ride_measures, session_pmi, vdv, weighted_rms
 
 SCENES = ("scene1_curb_ramp", "scene2_tactile", "scene3_grass_shortcut",
@@ -50,14 +52,16 @@ class RunResult:
     status: str = ""
     ride: dict[str, float] = field(default_factory=dict)     # shared.comfort.ride_measures
     ride_by_terrain: dict[str, dict[str, float]] = field(default_factory=dict)
+    wheel_share: dict[str, float] = field(default_factory=dict)   # any wheel on it, of time
     trajectory: list = field(default_factory=list, repr=False)
 
     def row(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k not in (
-            "pmi", "terrain_share", "trajectory", "ride", "ride_by_terrain")}
+            "pmi", "terrain_share", "trajectory", "ride", "ride_by_terrain", "wheel_share")}
         d.update({f"pmi_{a}": self.pmi.get(a) for a in AXES})
         d.update({k: round(v, 4) for k, v in self.ride.items()})
         d.update({f"share_{k}": v for k, v in sorted(self.terrain_share.items())})
+        d.update({f"wheels_{k}": v for k, v in sorted(self.wheel_share.items())})
         d.update({f"wk_rms_z_{k}": round(v["wk_rms_z"], 4)
                   for k, v in sorted(self.ride_by_terrain.items())})
         return d
@@ -159,6 +163,7 @@ def result_of(scene, backend: str, seed: int, transport: str, run) -> RunResult:
                                                                            run.trajectory),
         peak_accel=round(accel, 3), peak_jerk=round(jerk, 3), status=run.status,
         ride=ride, ride_by_terrain=by_terrain(imu, getattr(run, "terrain", [])),
+        wheel_share=wheel_share(run.world, getattr(run, "poses", [])),
         trajectory=[(round(x, 3), round(y, 3)) for x, y in run.trajectory])
 
 
@@ -207,6 +212,7 @@ class _BusRun:
         self.imu: list = []
         self.commands: list = []
         self.terrain: list = []
+        self.poses: list = []
         self.trajectory: list = []
         self.reached, self.curb_contacts, self.seconds, self.status = False, 0, 0.0, ""
         self.world = world
@@ -234,6 +240,7 @@ class _BusRun:
                 self.curb_contacts += 1
             self._blocked = t.blocked
             self.terrain.append((t.header.stamp, t.terrain_class))
+            self.poses.append(geometry.planar(t.pose))
             p = t.pose.position
             if not self.trajectory or math.hypot(p.x - self.trajectory[-1][0],
                                                  p.y - self.trajectory[-1][1]) > 0.05:
@@ -328,11 +335,12 @@ def summarise(results: list[RunResult]) -> dict:
                 row[k] = _mean_std(getattr(r, k) for r in runs)
             for k in RIDE:
                 row[k] = _mean_std(r.ride.get(k) for r in runs)
-            shares: dict[str, float] = {}
-            for r in runs:
-                for k, share in r.terrain_share.items():
-                    shares[k] = shares.get(k, 0.0) + share / len(runs)
-            row["terrain_share"] = {k: round(v, 3) for k, v in sorted(shares.items())}
+            for name in ("terrain_share", "wheel_share"):
+                shares: dict[str, float] = {}
+                for r in runs:
+                    for k, share in getattr(r, name).items():
+                        shares[k] = shares.get(k, 0.0) + share / len(runs)
+                row[name] = {k: round(v, 3) for k, v in sorted(shares.items())}
             kinds = sorted({k for r in runs for k in r.ride_by_terrain})
             row["wk_by_terrain"] = {k: _mean_std(r.ride_by_terrain[k]["wk_rms_z"] for r in runs
                                                  if k in r.ride_by_terrain) for k in kinds}
@@ -518,10 +526,12 @@ def _scene_section(scene: str, rows: dict, by_base: dict) -> list[str]:
     lines = [f"### {scene}", "", f"![{scene}]({scene}.png)", "",
              "| backend | success | PMI z | PMI roll | PMI pitch | PMI yaw | Wk RMS z m/s² | "
              "VDV z m/s^1.75 | crest z | PMI95 z | We RMS roll / pitch rad/s² | time s | "
-             "path / straight | min clearance m | terrain share | Wk RMS z by terrain |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "path / straight | min clearance m | terrain share | a wheel on, of the time | "
+             "Wk RMS z by terrain |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for b, row in rows.items():
         share = ", ".join(f"{k} {v:.0%}" for k, v in row["terrain_share"].items())
+        wheels = ", ".join(f"{k} {v:.0%}" for k, v in row["wheel_share"].items())
         wk = ", ".join(f"{k} {v[0]:.2f}" for k, v in row["wk_by_terrain"].items())
         lines.append(
             f"| {b} | {row['success']}/{row['runs']} | "
@@ -530,7 +540,7 @@ def _scene_section(scene: str, rows: dict, by_base: dict) -> list[str]:
               f"{_pm(row['crest_z'], 1)} | {_pm(row['pmi95_z'], 2)} | "
               f"{_pm(row['we_rms_roll'], 2)} / {_pm(row['we_rms_pitch'], 2)} | "
               f"{_pm(row['time_s'], 1)} | {_pm(row['path_ratio'], 2)} | "
-              f"{_pm(row['min_clearance_m'], 2)} | {share} | {wk} |")
+              f"{_pm(row['min_clearance_m'], 2)} | {share} | {wheels} | {wk} |")
     if by_base:
         lines += [""] + _ci_table(by_base)
     return lines + [""]

@@ -14,8 +14,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from services.planner.core import PlannerCore
-    from shared.wiring import CoreNode
-    return run_service("planner", lambda bus, cfg: CoreNode(bus, PlannerCore.from_config(cfg)), args)
+    from services.planner.node import PlannerNode
+    return run_service("planner", lambda bus, cfg: PlannerNode(bus, PlannerCore.from_config(cfg)),
+                       args)
 
 
 if __name__ == "__main__":

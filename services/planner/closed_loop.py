@@ -18,6 +18,7 @@ from services.planner.core import PlannerCore
 from services.sim.core import SimCore
 from services.sim.scenario import Scenario
 from services.terrain.core import TerrainCore
+from shared import geometry
 from shared import messages as m
 from shared.config import VehicleConfig, load_config
 from shared.wiring import Input, LockStep
@@ -56,6 +57,7 @@ class Run:
     imu: list = field(default_factory=list)         # (stamp, accel z, wx, wy, wz) for PMI
     commands: list = field(default_factory=list)    # (stamp, v, w) of every cmd_vel
     terrain: list = field(default_factory=list)     # (stamp, class under the chair), 50 Hz
+    poses: list = field(default_factory=list)       # (x, y, yaw) of the chair, 50 Hz
     status: str = ""
     world: object = None                            # the sim's World (regions, heights)
 
@@ -80,6 +82,7 @@ def drive(scene: Scenario, backend: str | None = None, seed: int = 0, limit_s: f
         (c.header.stamp, c.twist.linear.x, c.twist.angular.z)))
     loop.tap("planner/status", lambda p: setattr(run, "status", f"{p.state}: {p.reason}"))
     loop.tap("sim/ground_truth", lambda t: run.terrain.append((t.header.stamp, t.terrain_class)))
+    loop.tap("sim/ground_truth", lambda t: run.poses.append(geometry.planar(t.pose)))
     if user.pending:
         loop.publish(user.next_goal(0))
     while sim.t_ns < limit_s * 1e9 and not user.done:

@@ -41,6 +41,8 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
@@ -146,6 +148,7 @@ class PlannerCore:
         self.w = Smoother(s.max_yaw_accel, s.max_yaw_jerk)
         self.route_memory = RouteMemory(s.route_size, s.route_resolution)
         self.route: Route | None = None
+        self._goal_id = 0                    # which goal a route search was for
         self._next_route: int | None = None
         self._last_end: tuple[float, float] | None = None   # odom end of last cycle's path
         self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0,
@@ -167,6 +170,7 @@ class PlannerCore:
                                            "header": goal.header.model_copy(
                                                update={"frame_id": "odom"})})
         self.goal = goal
+        self._goal_id += 1
         self._best = (math.inf, None)        # closest to this goal so far, and when
         self._stalled_until = None
         self.route, self._next_route, self._last_end = None, None, None
@@ -302,8 +306,10 @@ class PlannerCore:
         """Time went back (``TIME_JUMP_NS``): forget the memory and the clock, keep the goal,
         the estop and the counters."""
         goal, estop, reason, counters = self.goal, self.estop, self.estop_reason, self.counters
+        goal_id = self._goal_id
         self.__init__(self.s, self.limits)  # type: ignore[misc]
         self.goal, self.estop, self.estop_reason, self.counters = goal, estop, reason, counters
+        self._goal_id = goal_id + 1            # a search in flight was for the old clock
         counters["time_jumps"] = counters.get("time_jumps", 0) + 1
 
     def on_state(self, st: m.VehicleState) -> list[m.Message]:
@@ -387,19 +393,33 @@ class PlannerCore:
 
     def _route(self, stamp: int, x: float, y: float, goal: tuple[float, float]) -> Route | None:
         """The route to a goal point, searched again every 1/``route_rate_hz`` of sensor
-        time (the last one in between)."""
+        time (the last one in between).  The search runs on a copy of the route memory
+        through ``route_search``: here at once, in a node on a thread of its own
+        (``services/planner/node.py``), its route handed back by ``on_route``."""
         s = self.s
         if self._next_route is not None and stamp < self._next_route:
             return self.route
         self._next_route = stamp + int(1e9 / s.route_rate_hz)
-        self.route = self.route_memory.plan(
-            (x, y), goal, stamp, comfort_weight=s.comfort_weight * self._progress_scale,
+        search = partial(
+            self.route_memory.copy().plan, (x, y), goal, stamp,
+            comfort_weight=s.comfort_weight * self._progress_scale,
             unknown_cost=s.route_unknown_cost, clearance=s.vehicle_width / 2 + s.margin,
             cost_decay_ns=int(s.route_cost_decay * 1e9),
             obstacle_decay_ns=int(s.route_obstacle_decay * 1e9), keep=self.route,
             keep_margin=s.route_switch_margin, half_track=float(np.abs(self._wheel_xy[:, 1]).max()))
-        self.counters["routes" if self.route is not None else "no_route"] += 1
+        self.route_search(search, self._goal_id)
         return self.route
+
+    def route_search(self, search: Callable[[], Route | None], goal_id: int) -> None:
+        """Run a route search (a node replaces this to run it off the control cycle)."""
+        self.on_route(search(), goal_id)
+
+    def on_route(self, route: Route | None, goal_id: int) -> None:
+        """A finished search: the route to follow, unless the goal changed meanwhile."""
+        if goal_id != self._goal_id:
+            return
+        self.route = route
+        self.counters["routes" if route is not None else "no_route"] += 1
 
     def _progress(self, stamp: int, distance: float | None) -> float:
         """1, or ``stall_comfort_scale`` while the chair has not come ``stall_distance``

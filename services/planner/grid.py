@@ -17,6 +17,12 @@ class RollingGrid:
         self.seen = np.zeros((self.n, self.n), np.int64)
         self.ox = self.oy = math.nan   # odom coordinates of cell (0, 0)'s corner (nan: none yet)
 
+    def copy(self) -> RollingGrid:
+        out = RollingGrid.__new__(RollingGrid)
+        out.res, out.n, out.ox, out.oy = self.res, self.n, self.ox, self.oy
+        out.value, out.seen = self.value.copy(), self.seen.copy()
+        return out
+
     def recentre(self, x: float, y: float) -> None:
         half = self.n * self.res / 2
         if math.isnan(self.ox):

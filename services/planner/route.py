@@ -62,6 +62,12 @@ class RouteMemory:
         self.cost.recentre(x, y)
         self.obstacle.recentre(x, y)
 
+    def copy(self) -> RouteMemory:
+        """A copy to search on while this one takes new data (a search off the cycle)."""
+        out = RouteMemory.__new__(RouteMemory)
+        out.cost, out.obstacle, out.res = self.cost.copy(), self.obstacle.copy(), self.res
+        return out
+
     def add_costs(self, x, y, values, stamp: int) -> None:
         self.cost.write(x, y, np.asarray(values, np.float32), stamp)
 

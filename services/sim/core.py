@@ -109,6 +109,23 @@ class Chassis:
         return math.sqrt(sum(w.stiffness for w in self.wheels) / self.mass) / (2 * math.pi)
 
 
+def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, float]:
+    """Share of the ground-truth samples (x, y, yaw) with a wheel of the chair on
+    each terrain class (a sample counts for each class under any of its four wheels): a
+    castor on gravel counts though the chair's centre is on asphalt."""
+    p = np.asarray(poses, float).reshape(-1, 3)
+    if not len(p):
+        return {}
+    wheels = np.array([(w.x, w.y) for w in chassis.wheels])
+    c, s = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])
+    wx = p[:, :1] + c * wheels[:, 0] - s * wheels[:, 1]
+    wy = p[:, 1:2] + s * wheels[:, 0] + c * wheels[:, 1]
+    kinds = np.array([[world.classes[world.region_index(x, y)] for x, y in zip(xs, ys)]
+                      for xs, ys in zip(wx, wy)])
+    return {str(k): round(float(np.mean((kinds == k).any(axis=1))), 4)
+            for k in sorted(set(kinds.ravel()))}
+
+
 class SimCore:
     INPUTS = {"cmd_vel": Input("command"), "estop": Input("on_estop", urgent=True)}
     ANSWERS = {"base/estop": "estop_state"}

@@ -277,6 +277,13 @@ class StackRun:
             print(f"    replay it:         rca replay {rec.path}")
             print(f"    open in Foxglove:  rca export foxglove {rec.path} "
                   f"{Path(rec.path).with_suffix('')}_foxglove.mcap")
+        if self.scene is not None and self.monitor.poses:
+            from services.sim.core import wheel_share
+            from services.sim.world import World
+
+            share = wheel_share(World(self.scene), self.monitor.poses)
+            print("  a wheel on, of the time: "
+                  + ", ".join(f"{k} {v:.1%}" for k, v in share.items()))
         if snapshot and self.scene is not None:
             import cv2
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from shared import geometry
 from shared import messages as m
 from shared.keys import topic
 
@@ -34,6 +35,7 @@ class StackMonitor:
     truth: m.GroundTruth | None = None
     status: m.PlannerStatus | None = None
     trajectory: list = field(default_factory=list)
+    poses: list = field(default_factory=list)       # (x, y, yaw) of every ground truth
     curb: bool = False
     now: int = 0                       # newest sensor stamp seen, ns
     stops: list = field(default_factory=list)   # [reason, start s, duration s] per stop
@@ -56,6 +58,7 @@ class StackMonitor:
             self.truth = msg
             self.curb |= msg.blocked
             self.trajectory.append((msg.pose.position.x, msg.pose.position.y))
+            self.poses.append(geometry.planar(msg.pose))
         elif isinstance(msg, m.PlannerStatus):
             self._stop_episode(msg)
             self.status = msg

@@ -177,3 +177,21 @@ def test_the_targets_compare_rca_with_the_paper_baselines_and_report_the_ablatio
     check = ev.targets(ev.summarise(results), pairs)
     assert pairs["s"]["semantic-comfort"]["PMI z"]["verdict"] == "higher"   # reported
     assert check["rca_lower_ci"]["z"] == ["s"]
+
+
+def test_a_wheel_on_gravel_counts_though_the_chair_centre_is_on_asphalt():
+    from services.sim.world import World
+
+    scene = scenarios.parse({"name": "edge", "size": [10.0, 4.0], "start": [1, 1, 0],
+                             "goals": [[9, 1]], "background": "asphalt", "regions": [
+                                 {"id": "g", "terrain": "gravel", "rect": [0, 2.0, 10, 4]}]})
+    world = World(scene)
+    # driving east 0.25 m south of the gravel: the left drive wheel (0.28 m) is on it
+    along = [(x, 1.75, 0.0) for x in np.arange(1.0, 9.0, 0.1)]
+    clear = [(x, 1.0, 0.0) for x in np.arange(1.0, 9.0, 0.1)]
+    assert ev.wheel_share(world, along) == {"asphalt": 1.0, "gravel": 1.0}
+    assert ev.wheel_share(world, clear) == {"asphalt": 1.0}
+    assert ev.terrain_share(world, [p[:2] for p in along]) == {"asphalt": 1.0}
+    # facing north the castors lead by 0.45 m: 0.4 m short of the gravel they are on it
+    assert ev.wheel_share(world, [(5.0, 1.6, np.pi / 2)]) == {"asphalt": 1.0, "gravel": 1.0}
+    assert ev.wheel_share(world, [(5.0, 1.5, np.pi / 2)]) == {"asphalt": 1.0}

@@ -56,6 +56,26 @@ class Backend(ABC):
         """The newest ``sensors/points`` (geometric backends use them)."""
 
 
+class PointsBackend(Backend):
+    """A backend of geometry alone: costs from the newest ``sensors/points``, no pixels."""
+
+    pixels = None          # the frame is not decoded at all
+
+    def __init__(self, s: TerrainSettings):
+        self.s = s
+        self.points: np.ndarray | None = None
+
+    def on_points(self, msg: m.PointCloud) -> None:
+        self.points = np.asarray(msg.points, np.float64)
+
+    def patch_costs(self, image, grid):
+        return None
+
+    @abstractmethod
+    def grid_costs(self, projection: GroundProjection) -> np.ndarray:
+        """The costmap of the newest points (NaN where no point fell)."""
+
+
 Factory = Callable[["TerrainSettings", "str | None"], Backend]
 
 

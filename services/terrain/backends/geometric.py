@@ -15,30 +15,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.terrain.backends import Backend, register_backend
+from services.terrain.backends import Backend, PointsBackend, register_backend
 from services.terrain.config import TerrainSettings
-from shared import messages as m
 
 VOXEL = 0.2        # m: CMU terrainAnalysis planarVoxelSize
 QUANTILE = 0.25    # CMU terrainAnalysis quantileZ: the ground of a voxel
 
 
-class GeometricBackend(Backend):
+class GeometricBackend(PointsBackend):
     """Rigid 3-D: obstacles above ``obstacle_height``, ground costed by slope and steps."""
 
     name = "geometric"
     model_id = "geometric"
-    pixels = None          # geometry only: the frame is not decoded at all
-
-    def __init__(self, s: TerrainSettings):
-        self.s = s
-        self.points: np.ndarray | None = None
-
-    def on_points(self, msg: m.PointCloud) -> None:
-        self.points = np.asarray(msg.points, np.float64)
-
-    def patch_costs(self, image, grid):
-        return None
 
     def grid_costs(self, projection) -> np.ndarray:
         rows, cols = projection.index.shape

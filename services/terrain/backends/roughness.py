@@ -8,30 +8,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.terrain.backends import Backend, register_backend
+from services.terrain.backends import Backend, PointsBackend, register_backend
 from services.terrain.config import TerrainSettings
-from shared import messages as m
 
 STEP_RADIUS = 0.2   # m: how far around a cell the geometric backend looks for a step
 
 
-class RoughnessBackend(Backend):
+class RoughnessBackend(PointsBackend):
     """Cost graded from height steps and roughness of ``sensors/points``."""
 
     name = "roughness"
     model_id = "roughness"
-
-    def __init__(self, s: TerrainSettings):
-        self.s = s
-        self.points: np.ndarray | None = None
-
-    def on_points(self, msg: m.PointCloud) -> None:
-        self.points = np.asarray(msg.points, np.float64)
-
-    pixels = None          # geometry only: the frame is not decoded at all
-
-    def patch_costs(self, image, grid):
-        return None
 
     def grid_costs(self, projection) -> np.ndarray:
         rows, cols = projection.index.shape

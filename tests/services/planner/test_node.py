@@ -47,3 +47,44 @@ def test_the_stack_drives_to_the_goal_without_touching_a_curb(endpoint, tmp_path
         for p in reversed(procs):
             p.send_signal(signal.SIGTERM)
             assert p.wait(timeout=15) == 0
+
+
+def test_a_route_search_runs_off_the_control_cycle(endpoint):
+    """The core hands a search over and goes on: inputs reach it while the search runs; the
+    route found comes back under the node's lock, and a route for a goal since replaced
+    is dropped."""
+    import threading
+
+    import numpy as np
+
+    from services.planner.core import PlannerCore
+    from services.planner.node import PlannerNode
+    from services.planner.route import Route
+
+    def goal(x: float) -> m.Goal:
+        return m.Goal(header=m.Header(stamp=0, frame_id="odom"), point=m.Point2D(x=x, y=0.0))
+
+    with Bus(loopback_config(listen=endpoint), "planner", stats=False) as bus:
+        core = PlannerCore()
+        node = PlannerNode(bus, core)
+        try:
+            node.call("goal", core.on_goal, goal(5.0))
+            started, release = threading.Event(), threading.Event()
+            found = Route(points=np.array([[0.0, 0.0], [5.0, 0.0]]), cost=5.0, stamp=0)
+
+            def slow_search():
+                started.set()
+                release.wait(10)
+                return found
+
+            core.route_search(slow_search, core._goal_id)
+            assert started.wait(5)
+            node.call("goal", core.on_goal, goal(6.0))     # delivered while it searches
+            assert core.goal.point.x == 6.0 and core.route is None
+            release.set()
+            core.route_search(lambda: found, core._goal_id)  # one for the goal it now has
+            assert wait_until(lambda: core.route is found, 5)
+            assert core.counters["routes"] == 1              # the stale one was dropped
+        finally:
+            release.set()
+            node.close()
