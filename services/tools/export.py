@@ -27,7 +27,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("onnx", help="trained networks (rca train) to contract ONNX files")
     p.add_argument("--data", required=True, help="the dataset they were trained on")
     p.add_argument("--work", required=True, help="the training work folder")
-    p.add_argument("-o", "--out", required=True, help="folder for rca.onnx and semantic.onnx")
+    p.add_argument("-o", "--out", required=True, help="folder for the ONNX models")
     p.add_argument("--profile", default="paper")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--holdout", default="")
