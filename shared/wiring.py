@@ -106,13 +106,17 @@ def handlers(core: Core) -> dict[str, Callable[[Any], Any]]:
     return out
 
 
+ANSWER_TIMEOUT = 2.0   # s a query waits for the core's turn to answer it
+
+
 class CoreNode:
     """A core on the bus: each declared input subscribed, each output published.
 
-    ``deliver(key, handler, msg)`` is how an input reaches the core; the default
-    calls it on the bus's dispatcher thread, so the core needs no locks.  A node
-    whose core runs on a thread of its own (the sim) passes a function that
-    queues the call instead.  A ``ValueError`` from a handler is the core
+    ``deliver(key, handler, msg)`` is how an input reaches the core, and a query of
+    its ``ANSWERS`` too (the reply waits for it, ``ANSWER_TIMEOUT`` at most); the
+    default calls it on the bus's dispatcher thread under one lock, so the core
+    needs no locks.  A node whose core runs on a thread of its own (the sim)
+    passes a function that queues the call instead.  A ``ValueError`` from a handler is the core
     refusing that input (a frame that does not fit the camera): it is counted
     per key in ``refused`` and logged at a limited rate, and serving goes on.
     """
@@ -131,7 +135,8 @@ class CoreNode:
         bus.add_counters(self.counters)
         deliver = deliver or self.call
         for key, method in getattr(core, "ANSWERS", {}).items():
-            bus.queryable(key, getattr(core, method), urgent=True)
+            bus.queryable(key, partial(self._answer, deliver, key, getattr(core, method)),
+                          urgent=True)
         for key, fn in handlers(core).items():
             inp = core.INPUTS[key]
             if inp.ask is not None:
@@ -160,6 +165,28 @@ class CoreNode:
             deliver(reply)
             log.info("%s: %s answered", self.bus.service, key)
             return
+
+    @staticmethod
+    def _answer(deliver: Callable[[str, Callable, Any], None], key: str,
+                method: Callable[[Any], m.Message], request: m.Message) -> m.Message:
+        """A query reaches the core through ``deliver``, as any input does; the reply (or
+        what the core raised) comes back here."""
+        done = threading.Event()
+        out: list = []
+
+        def answer(req: m.Message) -> None:
+            try:
+                out.append(method(req))
+            except Exception as exc:   # handed to the querier: the bus replies with an error
+                out.append(exc)
+            done.set()
+
+        deliver(key, answer, request)
+        if not done.wait(ANSWER_TIMEOUT):
+            raise TimeoutError(f"{key}: the core did not answer within {ANSWER_TIMEOUT} s")
+        if isinstance(out[0], Exception):
+            raise out[0]
+        return out[0]
 
     def call(self, key: str, handler: Callable[[Any], Any], msg: m.Message) -> None:
         """Hand ``msg`` to the core and publish what it returns."""

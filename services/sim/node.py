@@ -1,6 +1,7 @@
 """The sim node: steps the core in sim time on a thread of its own, paced to ``--speed`` x
-real time; the core's declared outputs are published, its inputs (``cmd_vel``) queued for
-that thread, so the core is only ever touched by it."""
+real time; the core's declared outputs are published, its inputs (``cmd_vel``) and the
+queries it answers (``base/estop``) queued for that thread, so the core is only ever
+touched by it."""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ class SimNode:
         self._inputs: deque = deque(maxlen=64)
         self._urgent: deque = deque(maxlen=64)     # the estop: never behind a command flood
         self.node = CoreNode(bus, core, deliver=lambda key, fn, msg: (
-            self._urgent if core.INPUTS[key].urgent else self._inputs).append((key, fn, msg)))
+            self._urgent if key in core.ANSWERS or core.INPUTS[key].urgent else self._inputs
+        ).append((key, fn, msg)))
         self._stop = threading.Event()
         self.done = False
         self._thread = threading.Thread(target=self._run, name="rca-sim-loop", daemon=True)
