@@ -70,10 +70,13 @@ def init_certs(directory: str | Path, hosts: tuple[str, ...] = (), force: bool =
                           x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
     def write_key(path: Path, key) -> None:
-        path.write_bytes(key.private_bytes(serialization.Encoding.PEM,
-                                           serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption()))
-        os.chmod(path, 0o600)
+        """Created 0600 (whatever the umask): the key never exists readable by others."""
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(key.private_bytes(serialization.Encoding.PEM,
+                                      serialization.PrivateFormat.PKCS8,
+                                      serialization.NoEncryption()))
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = name("ca" + CN_SUFFIX)

@@ -4,6 +4,7 @@ access rule of the key table (who may put, answer, ask, declare a token)."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -179,3 +180,29 @@ def test_the_shipped_router_config_is_the_generated_one():
     what the key table generates (``rca certs router-config /certs --unchecked ...``)."""
     shipped = (ROOT / "config/zenoh/router-secure.json5").read_text()
     assert shipped == security.router_config_text("/certs", ["tls/0.0.0.0:7448"], check=False)
+
+
+def test_keys_are_created_private_whatever_the_umask(tmp_path, monkeypatch):
+    """Each key is created 0600: with a umask of 0, a key written and then chmod-ed is
+    world-readable between the two (a chmod finding a readable key fails this test); a
+    key file that is there already is replaced, not written through."""
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "user.key").write_text("old")
+    os.chmod(tmp_path / "c" / "user.key", 0o644)
+    readable = []
+    chmod = os.chmod
+
+    def watched_chmod(path, mode, *args, **kwargs):
+        if Path(path).stat().st_mode & 0o077:
+            readable.append(Path(path).name)
+        chmod(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(os, "chmod", watched_chmod)
+    old = os.umask(0)
+    try:
+        written = security.init_certs(tmp_path / "c", force=True)
+    finally:
+        os.umask(old)
+    keys = [p for p in written if p.suffix == ".key"]
+    assert len(keys) > 3 and all(p.stat().st_mode & 0o777 == 0o600 for p in keys)
+    assert not readable, readable
