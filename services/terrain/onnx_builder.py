@@ -1,5 +1,5 @@
-"""Small real ONNX models under the contract, for tests and benchmarks until training ships
-the real ones.  Needs the ``onnx`` package (the ``dev`` extra).
+"""Small real ONNX models under the contract, for tests and benchmarks that must not depend
+on a training run.  Needs the ``onnx`` package (the ``dev`` extra).
 
 ``cnn_model`` is a 3-layer CNN of random weights at the size we expect training
 to ship; ``brightness_model`` costs a patch by its mean brightness (so a test

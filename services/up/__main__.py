@@ -166,7 +166,7 @@ class StackRun:
 
         if name is None:
             return
-        self.monitor.on(name, msg)
+        self.monitor.on(msg)
         if name == "sim/ground_truth" and self.target is None and self.goals:
             self.target = self.goals.pop(0)
             self._send(goal_pub, msg.header.stamp)

@@ -41,7 +41,7 @@ class StackMonitor:
     stops: list = field(default_factory=list)   # [reason, start s, duration s] per stop
     _stopped_since: int | None = None
 
-    def on(self, name: str, msg) -> None:
+    def on(self, msg) -> None:
         stamp = msg.header.stamp
         self.now = max(self.now, stamp)
         if isinstance(msg, m.Stats):

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 class Spec:
     name: str
     argv: list[str]
-    restart: bool = True          # restart when it exits (crash or not) while the stack runs
 
 
 @dataclass
@@ -39,10 +38,6 @@ class Supervisor:
             if child.proc is None or child.proc.poll() is not None:
                 child.proc = subprocess.Popen(child.spec.argv, **self.popen)
 
-    def pid(self, name: str) -> int | None:
-        p = self.children[name].proc
-        return p.pid if p is not None else None
-
     def running(self, name: str) -> bool:
         p = self.children[name].proc
         return p is not None and p.poll() is None
@@ -57,10 +52,7 @@ class Supervisor:
                 continue
             code = child.proc.returncode
             child.exits.append(code)
-            if not child.spec.restart:
-                child.gave_up = True
-                events.append(f"{name} exited ({code})")
-            elif child.restarts >= self.max_restarts:
+            if child.restarts >= self.max_restarts:
                 child.gave_up = True
                 events.append(f"{name} exited ({code}); {child.restarts} restarts already, "
                               f"giving up")

@@ -124,7 +124,7 @@ def test_rca_up_lists_the_stops_with_reason_and_duration():
     for i, (state, reason) in enumerate([("driving", "")] * 3 + [("stopped", "costmap stale")] * 6
                                         + [("driving", "")] * 2 + [("stopped", "estop engaged")]
                                         * 3 + [("driving", "")]):
-        mon.on("planner/status", m.PlannerStatus(header=m.Header(stamp=i * 50_000_000),
+        mon.on(m.PlannerStatus(header=m.Header(stamp=i * 50_000_000),
                                                  state=state, reason=reason))
     lines = "\n".join(mon.summary(False, None))
     assert "stops: costmap stale 1x 0.30 s; estop engaged 1x 0.15 s" in lines

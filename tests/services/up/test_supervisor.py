@@ -50,11 +50,11 @@ def _stats(service, stamp, rate):
 
 def test_the_status_line_and_summary_say_what_runs():
     mon = StackMonitor(services=("terrain", "planner"))
-    mon.on("stats/terrain", _stats("terrain", 5_000_000_000, 5.0))
-    mon.on("terrain/costmap", m.Costmap(header=m.Header(stamp=5_000_000_000), resolution=0.1,
+    mon.on(_stats("terrain", 5_000_000_000, 5.0))
+    mon.on(m.Costmap(header=m.Header(stamp=5_000_000_000), resolution=0.1,
                                         origin_x=0, origin_y=0, cost=np.full((1, 1), 0.5, np.float32), backend="rca",
                                         model_id="rca.onnx@x"))
-    mon.on("sim/ground_truth", m.GroundTruth(header=m.Header(stamp=5_100_000_000),
+    mon.on(m.GroundTruth(header=m.Header(stamp=5_100_000_000),
                                              pose=m.Pose(position=m.Vector3(x=1, y=1),
                                                          orientation=m.Quaternion(w=1)),
                                              terrain_class="asphalt", region="r"))
@@ -73,17 +73,17 @@ def _service_stats(service: str, stamp_s: float, key: str, rate: float) -> m.Sta
 def test_health_is_degraded_when_the_main_output_slows_or_inputs_stop_advancing():
     mon = StackMonitor()
     alive = {"sim", "estimator", "planner"}       # their liveliness tokens are up
-    mon.on("stats", _service_stats("estimator", 10.0, "state", 200.0))
-    mon.on("stats", _service_stats("planner", 10.0, "cmd_vel", 20.0))
+    mon.on(_service_stats("estimator", 10.0, "state", 200.0))
+    mon.on(_service_stats("planner", 10.0, "cmd_vel", 20.0))
     assert mon.health("estimator", alive) == "up" and mon.health("planner", alive) == "up"
     # the estimator stalls: the planner still answers, its cmd_vel at 0 Hz, its inputs old
-    mon.on("stats", _service_stats("sim", 14.0, "sensors/imu", 200.0))
-    mon.on("stats", _service_stats("planner", 14.0, "cmd_vel", 0.0))
-    mon.on("stats", _service_stats("estimator", 12.0, "state", 200.0))
+    mon.on(_service_stats("sim", 14.0, "sensors/imu", 200.0))
+    mon.on(_service_stats("planner", 14.0, "cmd_vel", 0.0))
+    mon.on(_service_stats("estimator", 12.0, "state", 200.0))
     assert mon.health("planner", alive) == "DEGRADED (cmd_vel 0 Hz of 20)"
     assert mon.health("estimator", alive) == "up"           # 2 s behind: within LAG_S
-    mon.on("stats", _service_stats("sim", 16.0, "sensors/imu", 200.0))
-    mon.on("stats", _service_stats("estimator", 12.5, "state", 200.0))
+    mon.on(_service_stats("sim", 16.0, "sensors/imu", 200.0))
+    mon.on(_service_stats("estimator", 12.5, "state", 200.0))
     assert mon.health("estimator", alive) == "DEGRADED (inputs 4 s behind)"
     assert mon.health("terrain", alive) == "DOWN"
     assert "planner DEGRADED (cmd_vel 0 Hz of 20)" in mon.line(alive)
@@ -103,7 +103,7 @@ def test_a_stop_lasts_as_its_stamps_say_and_never_across_a_clock_that_started_ov
                    _status(0.2, "stopped", "state stale"),      # the clock started over
                    _status(1.0, "driving"), _status(2.0, "stopped", "costmap stale"),
                    _status(2.25, "driving")):
-        mon.on("planner/status", status)
+        mon.on(status)
     assert [(r, round(d, 2)) for r, _, d in mon.stops] == [
         ("state stale", 0.5), ("state stale", 0.8), ("costmap stale", 0.25)]
     assert "stops: state stale 2x 1.30 s; costmap stale 1x 0.25 s" in mon.summary(True, 3.0)
