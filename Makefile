@@ -7,7 +7,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench models clean
+.PHONY: demo test check bench models clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,13 @@ test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
 	$(PY) -m pytest
+
+# the quick lane while you work: lint, types and the tests that start no stack and take
+# no more than a second or so (under a minute on 2 cores); make test runs everything
+check: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m mypy
+	$(PY) -m pytest -q -m "not integration and not slow"
 
 bench: $(STAMP)
 	@set -e; for f in bench/[a-z]*.py; do \

@@ -27,6 +27,7 @@ def quick(tmp_path_factory):
     return out
 
 
+@pytest.mark.integration
 def test_quick_evaluation_writes_every_section(quick):
     report = (quick / "report" / "report.md").read_text()
     for section in ("## In plain words", "## Targets", "## PMI per axis", "## Scenes",
@@ -42,6 +43,7 @@ def test_quick_evaluation_writes_every_section(quick):
     assert len(runs) == len(backend_names()) and all(r["success"] for r in runs)
 
 
+@pytest.mark.integration
 def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
     results = json.loads((quick / "report" / "results.json").read_text())
     for run in results["runs"]:
@@ -56,6 +58,7 @@ def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
             assert again[axis] == pytest.approx(run["pmi"][axis], rel=1e-9)
 
 
+@pytest.mark.integration
 def test_lockstep_runs_are_deterministic_for_a_seed():
     scene = scenarios.load("scene5_gravel")
     a = ev.result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
@@ -112,6 +115,7 @@ def test_command_peaks_and_path_metrics_by_hand():
     assert ev.path_length([(0, 0), (3, 4), (3, 5)]) == pytest.approx(6.0)
 
 
+@pytest.mark.integration
 def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
     import csv
 

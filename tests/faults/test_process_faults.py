@@ -11,6 +11,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import zenoh
 
 from services.recorder.mcapio import read
@@ -20,6 +21,8 @@ from shared.bus import Bus, RequestError, zenoh_config
 from tests.conftest import free_port, loopback_config, read_until, wait_until
 from tests.faults.conftest import path_length, xy
 from tests.stack import ROOT, SCENE, Up
+
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
 LIMIT = 4_000_000      # bytes: the recorder's file-size limit, standing in for a full disk
 

@@ -9,6 +9,7 @@ import time
 
 import msgpack
 import numpy as np
+import pytest
 import zenoh
 
 from services.sim.config import BaseSettings
@@ -17,6 +18,8 @@ from shared.codec import encode
 from tests.conftest import wait_until
 from tests.faults.conftest import rss_peak_mb, xy
 from tests.stack import stack_pids
+
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
 
 def _raw(eyes, name: str):

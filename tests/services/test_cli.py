@@ -118,6 +118,7 @@ def test_echo_prints_messages_from_the_bus(endpoint):
         router.wait(timeout=5)
 
 
+@pytest.mark.integration
 def test_echo_without_router_fails_clearly():
     out = rca("echo", "goal", "--connect", "tcp/127.0.0.1:9", "--count", "1", timeout=60)
     assert out.returncode == 1 and "cannot reach the Zenoh router" in out.stdout

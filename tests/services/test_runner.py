@@ -12,6 +12,8 @@ from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import loopback_config, read_until, wait_until
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 
 def start(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE,

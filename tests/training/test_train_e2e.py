@@ -15,6 +15,8 @@ from shared import messages as m
 from shared.codec import encode
 from shared.config import load_config
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 MINI = Path(__file__).parents[1] / "data" / "mini_collect.toml"
 
 

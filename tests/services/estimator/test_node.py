@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -20,6 +21,8 @@ from shared.codec import decode
 from shared.keys import topic
 from shared.spectra import windows_from_states
 from tests.conftest import loopback_config, wait_until
+
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
 
 def write_mcap(path, received: list[tuple[str, bytes]], keys) -> None:

@@ -6,9 +6,13 @@ import signal
 import subprocess
 import sys
 
+import pytest
+
 from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import loopback_config, wait_until
+
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
 RCA = [sys.executable, "-m", "services.cli"]
 

@@ -12,6 +12,8 @@ from services.planner.closed_loop import drive
 from services.sim import scenario as scenarios
 from services.terrain.backends import backend_names
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 START, GOAL = (1.5, 3.0, 0.0), (15.0, 3.0)
 
 

@@ -59,6 +59,7 @@ def test_the_route_goes_round_costly_ground_when_the_detour_is_worth_it():
     assert np.abs(straight.points[:, 1]).max() < 0.05             # no comfort: straight on
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("backend", ["rca", "semantic", "geometric"])
 def test_a_uniform_walkway_is_driven_in_a_straight_line(backend):
     scene = scenarios.load("walkway")
@@ -70,6 +71,7 @@ def test_a_uniform_walkway_is_driven_in_a_straight_line(backend):
                                                                     np.abs(lateral).max())
 
 
+@pytest.mark.integration
 def test_a_dead_end_is_left_and_the_goal_reached_round_the_outside():
     scene = scenarios.load("planter")
     run = drive(scene, "geometric", seed=0, limit_s=120)
@@ -80,6 +82,7 @@ def test_a_dead_end_is_left_and_the_goal_reached_round_the_outside():
     assert len(passing) and np.all((passing[:, 1] > 12.6) | (passing[:, 1] < 5.4))
 
 
+@pytest.mark.integration
 def test_a_goal_behind_is_a_u_turn_within_the_comfort_limits():
     s = PlannerSettings()
     scene = scenarios.parse({"name": "uturn", "size": [20.0, 12.0], "start": [10.0, 6.0, 0.0],
@@ -117,6 +120,7 @@ def test_every_stop_has_its_reason_and_a_counter():
     assert not any(k.startswith("stops") and "goal" in k for k in core.counters)
 
 
+@pytest.mark.integration
 def test_rca_up_lists_the_stops_with_reason_and_duration():
     from services.up.monitor import StackMonitor
 

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 
 from services.recorder.mcapio import read, read_metadata
@@ -18,6 +19,8 @@ from shared import messages as m
 from shared.bus import Bus, RequestError
 from shared.codec import decode
 from tests.conftest import key_stats, loopback_config, wait_until
+
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
 RCA = [sys.executable, "-m", "services.cli"]
 

@@ -48,6 +48,7 @@ def vertical_rms_by_class(out) -> dict[str, float]:
             for k, v in values.items()}
 
 
+@pytest.mark.slow
 def test_vibration_orders_asphalt_pavers_gravel():
     scene = lanes({"id": "p", "terrain": "pavers", "rect": [13, 0, 25, 6]},
                   {"id": "g", "terrain": "gravel", "rect": [25, 0, 40, 6]})
@@ -56,6 +57,7 @@ def test_vibration_orders_asphalt_pavers_gravel():
     assert rms["asphalt"] < rms["pavers"] < rms["gravel"], rms
 
 
+@pytest.mark.slow
 def test_bigger_stones_shake_more():
     scene = lanes({"id": "fine", "terrain": "gravel", "rect": [0, 0, 20, 6], "stone_size": 0.012},
                   {"id": "coarse", "terrain": "gravel", "rect": [20, 0, 40, 6],
@@ -93,6 +95,7 @@ def test_tactile_paving_peaks_at_speed_over_dome_spacing():
         assert abs(ratio - round(ratio)) * f0 <= 1.5 * freqs[1] and round(ratio) >= 1
 
 
+@pytest.mark.slow
 def test_grass_slows_the_chair():
     fast = CFG.model_copy(update={"sections": {**CFG.sections, "base": {"max_speed": 2.0}}})
 
@@ -108,6 +111,7 @@ def test_grass_slows_the_chair():
     assert tall < grass < 0.8 * asphalt
 
 
+@pytest.mark.slow
 def test_a_curb_stops_the_chair_and_a_ramp_lets_it_pass():
     curb = {"id": "kerb", "terrain": "curb", "rect": [10, 0, 40, 6], "elevation": 0.12}
     core = SimCore(lanes(curb), CFG, seed=0, render=False)

@@ -9,6 +9,8 @@ from services.sim.calibrate import STRIPS, calibrate, exponents, measure_thresho
 from services.sim.core import Chassis
 from shared.config import load_config
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 
 @pytest.fixture(scope="module")
 def feel():

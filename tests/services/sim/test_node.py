@@ -9,10 +9,13 @@ import sys
 
 import msgpack
 import numpy as np
+import pytest
 
 from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import loopback_config, wait_until
+
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
 KEYS = {"sensors/imu": 200, "odom": 50, "sensors/points": 10, "sensors/camera/image": 5,
         "sensors/camera/info": 1, "clock": 10, "sim/ground_truth": 50}

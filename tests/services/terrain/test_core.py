@@ -262,6 +262,7 @@ def test_a_camera_info_claiming_a_huge_camera_is_refused_before_any_allocation(m
                                     points=np.zeros((CFG.limits.max_points + 1, 3), np.float32)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jpeg", [False, True])
 @pytest.mark.parametrize("distortion", [None, [-0.12, 0.03, 0.0005, -0.0003, 0.0]])
 def test_a_frame_decoded_at_reduced_scale_costs_what_the_full_frame_does(jpeg, distortion):

@@ -16,6 +16,8 @@ from shared import messages as m
 from shared.bus import Bus, RequestError
 from tests.conftest import loopback_config, wait_until
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 RCA = [sys.executable, "-m", "services.cli"]
 
 

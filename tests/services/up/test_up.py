@@ -13,6 +13,8 @@ from services.recorder.mcapio import info, read_metadata
 from tests.conftest import free_port, wait_until
 from tests.stack import Up, stack_pids
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 ROOT = Path(__file__).parents[3]
 
 

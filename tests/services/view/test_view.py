@@ -18,6 +18,8 @@ from shared.bus import Bus
 from tests.conftest import free_port, loopback_config, read_until, wait_until
 from tests.stack import ROOT
 
+pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+
 websockets = pytest.importorskip("websockets")
 RCA = [sys.executable, "-m", "services.cli"]
 
