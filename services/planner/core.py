@@ -133,6 +133,7 @@ class PlannerCore:
         half = s.vehicle_width / 2 + s.margin
         self._lateral = np.arange(-half, half + 1e-9, s.resolution)
         self._wheel_xy = np.array(s.wheels, np.float64).reshape(-1, 2)
+        self._half_track = float(np.abs(self._wheel_xy[:, 1]).max())
         self._footprints: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._states: list[m.VehicleState] = []
         self.state: m.VehicleState | None = None
@@ -406,7 +407,7 @@ class PlannerCore:
             unknown_cost=s.route_unknown_cost, clearance=s.vehicle_width / 2 + s.margin,
             cost_decay_ns=int(s.route_cost_decay * 1e9),
             obstacle_decay_ns=int(s.route_obstacle_decay * 1e9), keep=self.route,
-            keep_margin=s.route_switch_margin, half_track=float(np.abs(self._wheel_xy[:, 1]).max()))
+            keep_margin=s.route_switch_margin, half_track=self._half_track)
         self.route_search(search, self._goal_id)
         return self.route
 

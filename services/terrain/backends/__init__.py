@@ -71,9 +71,16 @@ class PointsBackend(Backend):
     def patch_costs(self, image, grid):
         return None
 
-    @abstractmethod
     def grid_costs(self, projection: GroundProjection) -> np.ndarray:
         """The costmap of the newest points (NaN where no point fell)."""
+        cost = np.full(projection.index.shape, np.nan, np.float32)
+        if self.points is not None and len(self.points):
+            self.fill(cost, self.points, projection)
+        return cost
+
+    @abstractmethod
+    def fill(self, cost: np.ndarray, points: np.ndarray, projection: GroundProjection) -> None:
+        """Write the known cells' costs into ``cost`` (rows x cols, NaN)."""
 
 
 Factory = Callable[["TerrainSettings", "str | None"], Backend]

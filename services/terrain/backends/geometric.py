@@ -28,12 +28,9 @@ class GeometricBackend(PointsBackend):
     name = "geometric"
     model_id = "geometric"
 
-    def grid_costs(self, projection) -> np.ndarray:
-        rows, cols = projection.index.shape
-        cost = np.full((rows, cols), np.nan, np.float32)
-        if self.points is None or not len(self.points):
-            return cost
-        p, res = self.points, projection.resolution
+    def fill(self, cost, points, projection) -> None:
+        rows, cols = cost.shape
+        p, res = points, projection.resolution
         k = max(1, int(round(VOXEL / res)))                 # costmap cells per voxel side
         vr, vc = -(-rows // k), -(-cols // k)
         c = np.floor((p[:, 0] - projection.origin_x) / (res * k)).astype(np.int64)
@@ -41,7 +38,7 @@ class GeometricBackend(PointsBackend):
         ok = (c >= 0) & (c < vc) & (r >= 0) & (r < vr)
         voxel, z = r[ok] * vc + c[ok], p[ok, 2]
         if not voxel.size:
-            return cost
+            return
         order = np.lexsort((z, voxel))
         voxel, z = voxel[order], z[order]
         count = np.bincount(voxel, minlength=vr * vc)
@@ -62,7 +59,6 @@ class GeometricBackend(PointsBackend):
         value[(top - ground).reshape(vr, vc) > s.obstacle_height] = 1.0
         value[~has.reshape(vr, vc)] = np.nan
         cost[:] = np.repeat(np.repeat(value, k, axis=0), k, axis=1)[:rows, :cols]
-        return cost
 
 
 @register_backend("geometric", colour=(60, 170, 40))

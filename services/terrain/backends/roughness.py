@@ -20,19 +20,16 @@ class RoughnessBackend(PointsBackend):
     name = "roughness"
     model_id = "roughness"
 
-    def grid_costs(self, projection) -> np.ndarray:
-        rows, cols = projection.index.shape
-        cost = np.full((rows, cols), np.nan, np.float32)
-        if self.points is None or not len(self.points):
-            return cost
-        p = self.points
+    def fill(self, cost, points, projection) -> None:
+        rows, cols = cost.shape
+        p = points
         res = projection.resolution
         c = np.floor((p[:, 0] - projection.origin_x) / res).astype(np.int64)
         r = np.floor((p[:, 1] - projection.origin_y) / res).astype(np.int64)
         ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
         cell, z = r[ok] * cols + c[ok], p[ok, 2]
         if not cell.size:
-            return cost
+            return
         n = np.bincount(cell, minlength=rows * cols)
         mean = np.bincount(cell, z, minlength=rows * cols) / np.maximum(n, 1)
         var = np.bincount(cell, z * z, minlength=rows * cols) / np.maximum(n, 1) - mean ** 2
@@ -57,7 +54,6 @@ class RoughnessBackend(PointsBackend):
         value[step >= s.obstacle_height] = 1.0
         known = n.reshape(rows, cols) > 0
         cost[known] = value[known]
-        return cost
 
 
 @register_backend("roughness", colour=(120, 200, 140), role="ablation")
