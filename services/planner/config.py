@@ -19,7 +19,17 @@ class PlannerSettings(Section):
             "default chair's drive wheels on the axle, its castors 0.45 m ahead"))
     path_length: float = Field(default=3.0, gt=0.5, description="m, at path scale 1")
     max_speed: float = Field(default=1.0, gt=0)
-    min_speed: float = Field(default=0.25, ge=0, description="on the costliest ground")
+    min_speed: float = Field(default=0.25, ge=0, description="the slowest the speed law goes")
+    ride_target: float = Field(default=COMFORTABLE_RIDE, gt=0, description=(
+        "m/s² Wk r.m.s.: the speed law slows on costly ground so the ride it expects stays "
+        "below this (ISO 2631-1's 'not uncomfortable' ends at 0.315)"))
+    ride_speed: float = Field(default=1.0, gt=0, description=(
+        "m/s at which the costs' ride units were felt: the training drives' speed "
+        "(scenarios/collect.toml)"))
+    speed_exponent: float = Field(default=1.6, gt=0, description=(
+        "n in Wk r.m.s. ~ speed^n, the speed law's model of how a ride grows with speed: "
+        "measured powered chairs, doubling the speed roughly triples the vibration "
+        "(Larivière et al., Vibration 2023: n = log 3 / log 2, 1.6)"))
     max_accel: float = Field(default=0.5, gt=0, description="m/s^2")
     max_jerk: float = Field(default=1.5, gt=0, description="m/s^3")
     max_yaw_rate: float = Field(default=0.8, gt=0, description="rad/s")

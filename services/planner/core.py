@@ -29,7 +29,8 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
   are smoothed in time as they are fused (``cost_smoothing``).  With nothing
   free the path scale shrinks, then the range; with still nothing free the
   chair stops and says so.
-- **Commands.**  Pure pursuit on the chosen path; slower on costlier ground;
+- **Commands.**  Pure pursuit on the chosen path; on costly ground as fast as keeps
+  the ride it expects (ride units and a speed exponent) below ``ride_target``;
   linear and angular acceleration and jerk limits; a stop at the goal.
 - **Safety.**  It stops, naming the reason, when the costmap is older than
   ``costmap_timeout`` or the state older than ``state_timeout``, with no goal,
@@ -51,6 +52,7 @@ from services.planner.grid import RollingGrid
 from services.planner.route import Route, RouteMemory
 from shared import geometry
 from shared import messages as m
+from shared.comfort import RIDE_FULL_SCALE
 from shared.config import Limits, VehicleConfig
 from shared.wiring import TIME_JUMP_NS, Input
 
@@ -538,12 +540,23 @@ class PlannerCore:
             self._footprints[scale] = found
         return found
 
+    def _ride_speed(self, cost: float) -> float:
+        """The speed law in ride units: a cost c rides c x RIDE_FULL_SCALE at ``ride_speed``,
+        and a ride grows as speed^``speed_exponent``; the speed that holds it to
+        ``ride_target``, between ``min_speed`` and ``max_speed``."""
+        s = self.s
+        felt = cost * RIDE_FULL_SCALE
+        if felt <= s.ride_target:
+            return s.max_speed
+        speed = s.ride_speed * (s.ride_target / felt) ** (1.0 / s.speed_exponent)
+        return min(s.max_speed, max(s.min_speed, speed))
+
     def _pursue(self, path: np.ndarray, mean_cost: float, distance):
         s = self.s
         look = min(len(path) - 1, max(3, int(round((0.6 + 0.5 * abs(self.v.value)) / 0.1))))
         lx, ly = path[look]
         heading = math.atan2(ly, lx)
-        speed = s.max_speed - (s.max_speed - s.min_speed) * min(1.0, mean_cost)
+        speed = self._ride_speed(mean_cost)
         if distance is not None:
             speed = min(speed, math.sqrt(2 * 0.5 * s.max_accel * max(distance - 0.1, 0.0)))
         if abs(heading) > math.radians(50):        # turn toward it first

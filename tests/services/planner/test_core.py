@@ -12,6 +12,7 @@ from services.planner.config import PlannerSettings
 from services.planner.core import PlannerCore
 from shared import geometry
 from shared import messages as m
+from shared.comfort import RIDE_FULL_SCALE
 
 GX = (np.arange(80) + 0.5) * 0.1
 GY = -4 + (np.arange(80) + 0.5) * 0.1
@@ -184,6 +185,21 @@ def test_slower_on_costlier_ground():
         w.goal(30.0, 0.0)
         return w.step(8).v
     assert speed(0.8) < 0.6 * speed(0.05)
+
+
+def test_the_speed_law_holds_the_expected_ride_to_its_target():
+    """On uniform ground it settles where cost x full scale x (v / ride_speed)^n is the
+    target; ground that rides below the target at ride_speed gets max_speed."""
+    s = PlannerSettings()
+
+    def speed(cost):      # 16 s: on costly ground it first turns toward unknown ground
+        w = World(cost=lambda x, y: np.full(x.shape, cost))
+        w.goal(60.0, 0.0)
+        return w.step(16).v
+    assert speed(0.05) == pytest.approx(s.max_speed, abs=1e-3)
+    for cost in (0.3, 0.6):
+        felt = cost * RIDE_FULL_SCALE * (speed(cost) / s.ride_speed) ** s.speed_exponent
+        assert felt == pytest.approx(s.ride_target, rel=0.02)
 
 
 def test_memory_keeps_a_patch_out_of_view_and_lets_it_decay():
