@@ -11,18 +11,15 @@ import argparse
 import importlib
 import sys
 
-#: command -> (module, one-line help); a new service adds one line here
-COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("services.router.__main__", "run a Zenoh router for the stack (tcp/127.0.0.1:7447)"),
-    "sim": ("services.sim.__main__", "the simulated wheelchair: camera, IMU, odometry, points"),
-    "estimator": ("services.estimator.__main__", "vehicle state, vibration spectra and live PMI"),
-    "terrain": ("services.terrain.__main__", "camera frames to costmaps, live-swappable backends"),
+from shared.manifest import services
+
+#: the tools: command -> (module, one-line help).  The services' commands come from
+#: their manifests (``services/<name>/service.py``, ``shared/manifest.py``).
+TOOLS: dict[str, tuple[str, str]] = {
     "backend": ("services.tools.backend", "show or switch the terrain backend, live"),
-    "planner": ("services.planner.__main__", "the local planner: comfortable paths, smooth cmd_vel"),
     "goal": ("services.tools.goal", "send a goal point or heading to the planner"),
     "estop": ("services.tools.estop", "engage the emergency stop (latched), or --release it"),
     "certs": ("services.tools.certs", "certificates and access rules for the secure bus"),
-    "recorder": ("services.recorder.__main__", "record the vehicle's keys to MCAP sessions"),
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),
     "export": ("services.tools.export", "a recording to Foxglove schemas; trained networks to ONNX"),
@@ -31,12 +28,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("training.commands.eval", "closed-loop evaluation: scenes x backends x runs, PMI"),
     "up": ("services.up.__main__", "the whole stack on this machine, supervised, live status"),
     "status": ("services.tools.status", "liveliness, rates and backend of a running stack"),
-    "view": ("services.view.__main__", "the stack live in Foxglove (a WebSocket server)"),
-    "ros2": ("services.ros2.__main__", "the stack on ROS 2's wire (rmw_zenoh), no ROS needed"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),
     "schema": ("services.tools.schema", "print the JSON Schema of a key's message"),
     "echo": ("services.tools.echo", "print the messages on a key, decoded"),
 }
+COMMANDS: dict[str, tuple[str, str]] = {
+    **{s.cli: (s.module, s.help) for s in services()}, **TOOLS}
 
 
 TRAIN_EXTRA = ("torch", "sklearn", "scipy", "matplotlib")

@@ -26,17 +26,13 @@ from typing import Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from shared.keys import VEHICLE_ID
+from shared.manifest import services
 
 S = TypeVar("S", bound=BaseModel)
 
-#: the tables a config file may hold besides the shared ones: name -> "module:Model"
-SECTIONS = {
-    "estimator": "services.estimator.config:EstimatorSettings",
-    "terrain": "services.terrain.config:TerrainSettings",
-    "planner": "services.planner.config:PlannerSettings",
-    "recorder": "services.recorder.config:RecorderSettings",
-    "base": "services.sim.config:BaseSettings",
-}
+#: the tables a config file may hold besides the shared ones: name -> "module:Model",
+#: each service's from its manifest
+SECTIONS = dict(s.section for s in services() if s.section)
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 

@@ -1,7 +1,8 @@
-"""The key table: every Zenoh key of the stack, its message model, rate, producer and consumers.
+"""The key table: every Zenoh key of the stack, its message model, rate and who may write it.
 
-Keys are ``rca/<vehicle>/<name>``.  ``docs/architecture.md`` shows this table;
-a test keeps the two equal.  ``{service}`` in a name is filled per service.
+Keys are ``rca/<vehicle>/<name>``.  ``docs/architecture.md`` shows this table
+(``rca keys --markdown``, its producers from the writers and its consumers from the
+services' manifests and cores); a test keeps the two equal.  ``{service}`` in a name is filled per service.
 """
 
 from __future__ import annotations
@@ -11,12 +12,17 @@ from dataclasses import dataclass
 from typing import Literal
 
 from shared import messages as m
+from shared.manifest import services
 
 VEHICLE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
 
-#: who may be on the bus: one certificate per identity (``rca certs init``)
-IDENTITIES = ("router", "sim", "drivers", "estimator", "terrain", "planner", "recorder", "user",
-              "operator", "viewer")
+#: who is on the bus besides the services: the vehicle's sensor and base drivers, the user
+#: (goals, estop), the operator (backend, recorder, status)
+PEOPLE_AND_DRIVERS = ("drivers", "user", "operator")
+#: who may be on the bus: one certificate per identity (``rca certs init``), each service's
+#: from its manifest
+IDENTITIES = tuple(dict.fromkeys(
+    [s.certificate for s in services() if s.certificate] + list(PEOPLE_AND_DRIVERS)))
 OWN = "{service}"
 SENSORS = ("sim", "drivers")
 
@@ -27,8 +33,8 @@ class Topic:
     model: type[m.Stamped] | None  # the payload (the reply, for a queryable)
     kind: Literal["pub", "query", "liveliness"]
     rate_hz: float | None
-    producer: str
-    consumers: tuple[str, ...]
+    #: who reads it besides the services (whose reads the manifest gives): tools, drivers
+    tools: tuple[str, ...] = ()
     request: type[m.Stamped] | None = None  # queryables only
     doc: str = ""
     #: the identities (certificates) that may put the key or answer the queryable;
@@ -48,71 +54,69 @@ class Topic:
 
 
 TOPICS: tuple[Topic, ...] = (
-    Topic("sensors/imu", m.Imu, "pub", 200, "sim | imu driver", ("estimator", "recorder"),
+    Topic("sensors/imu", m.Imu, "pub", 200,
           doc="raw gyro and accelerometer",
           priority="data_high", writers=SENSORS),
-    Topic("sensors/camera/image", m.Image, "pub", 5, "sim | camera driver", ("terrain", "recorder"),
+    Topic("sensors/camera/image", m.Image, "pub", 5,
           doc="1280x1024, raw or JPEG",
           bulk=True, priority="data_high", writers=SENSORS),
-    Topic("sensors/camera/info", m.CameraInfo, "pub", 1, "sim | camera driver",
-          ("terrain", "recorder"), doc="K, distortion, camera-in-base extrinsics",
+    Topic("sensors/camera/info", m.CameraInfo, "pub", 1, doc="K, distortion, camera-in-base extrinsics",
           priority="data_high", writers=SENSORS),
-    Topic("sensors/points", m.PointCloud, "pub", 10, "sim | lidar driver",
-          ("terrain", "planner", "recorder"), doc="3-D points for geometry",
+    Topic("sensors/points", m.PointCloud, "pub", 10, doc="3-D points for geometry",
           bulk=True, priority="data_high", writers=SENSORS),
-    Topic("odom", m.Odometry, "pub", 50, "sim | odometry (LOAM)", ("estimator", "recorder"),
+    Topic("odom", m.Odometry, "pub", 50,
           doc="pose of base_link in odom",
           priority="data_high", writers=SENSORS),
-    Topic("clock", m.Clock, "pub", 10, "sim", ("recorder",), doc="simulation time",
+    Topic("clock", m.Clock, "pub", 10, doc="simulation time",
           writers=("sim",)),
-    Topic("sim/ground_truth", m.GroundTruth, "pub", 50, "sim", ("recorder",),
+    Topic("sim/ground_truth", m.GroundTruth, "pub", 50,
           doc="debug: true pose and terrain under the vehicle",
           writers=("sim",)),
-    Topic("state", m.VehicleState, "pub", 200, "estimator", ("planner", "recorder"),
+    Topic("state", m.VehicleState, "pub", 200,
           doc="s_t = [p, q, q_dot, p_ddot]",
           priority="data_high", writers=("estimator",)),
-    Topic("state/spectrum", m.Spectrum, "pub", 200 / 128, "estimator", ("recorder",),
+    Topic("state/spectrum", m.Spectrum, "pub", 200 / 128,
           doc="amplitude spectra, 256-sample windows, stride 128",
           writers=("estimator",)),
-    Topic("comfort", m.Comfort, "pub", 2, "estimator", ("recorder",),
+    Topic("comfort", m.Comfort, "pub", 2,
           doc="PMI per axis, window and session",
           writers=("estimator",)),
-    Topic("terrain/costmap", m.Costmap, "pub", 5, "terrain", ("planner", "recorder"),
+    Topic("terrain/costmap", m.Costmap, "pub", 5,
           doc="bird's-eye cost grid in base_link",
           bulk=True, writers=("terrain",)),
-    Topic("terrain/image_cost", m.ImageCost, "pub", 5, "terrain", ("recorder",),
+    Topic("terrain/image_cost", m.ImageCost, "pub", 5,
           doc="per-patch costs in image space",
           bulk=True, writers=("terrain",)),
-    Topic("terrain/backend", m.BackendReply, "query", None, "terrain", ("rca backend",),
+    Topic("terrain/backend", m.BackendReply, "query", None, tools=('rca backend',),
           request=m.BackendRequest, doc="get / set the backend, live",
           writers=("terrain",), askers=("operator",)),
-    Topic("terrain/infer", m.Costmap, "query", None, "terrain", ("tools",),
+    Topic("terrain/infer", m.Costmap, "query", None, tools=('tools',),
           request=m.InferRequest, doc="image in, costmap out",
           bulk=True, writers=("terrain",), askers=("operator",)),
-    Topic("goal", m.Goal, "pub", None, "user (rca goal)", ("planner", "recorder"),
+    Topic("goal", m.Goal, "pub", None,
           doc="goal point or heading",
           sensor_time=False, writers=("user",)),
-    Topic("estop", m.EStop, "pub", None, "user", ("planner", "recorder"),
+    Topic("estop", m.EStop, "pub", None,
           doc="emergency stop",
           sensor_time=False, priority="real_time", writers=("user",)),
-    Topic("cmd_vel", m.TwistStamped, "pub", 20, "planner", ("sim | base driver", "recorder"),
+    Topic("cmd_vel", m.TwistStamped, "pub", 20, tools=('base driver',),
           doc="velocity command",
           priority="real_time", writers=("planner",)),
-    Topic("planner/path", m.Path, "pub", 20, "planner", ("recorder",), doc="chosen path",
+    Topic("planner/path", m.Path, "pub", 20, doc="chosen path",
           writers=("planner",)),
-    Topic("planner/status", m.PlannerStatus, "pub", 20, "planner", ("recorder",),
+    Topic("planner/status", m.PlannerStatus, "pub", 20,
           doc="driving, stopped (with the reason), goal reached",
           writers=("planner",)),
-    Topic("base/estop", m.EStop, "query", None, "sim | base driver", ("planner",),
+    Topic("base/estop", m.EStop, "query", None, tools=('rca estop',),
           request=m.EStopQuery, doc="the base's latched estop: engaged until the user releases it",
           writers=SENSORS, askers=("planner", "user", "operator")),
-    Topic("recorder/control", m.RecorderReply, "query", None, "recorder", ("rca record",),
+    Topic("recorder/control", m.RecorderReply, "query", None, tools=('rca record',),
           request=m.RecorderRequest, doc="start, stop, status",
           writers=("recorder",), askers=("operator",)),
-    Topic("health/{service}", None, "liveliness", None, "every service", ("rca status",),
+    Topic("health/{service}", None, "liveliness", None, tools=('rca status', 'rca up'),
           doc="liveliness token",
           writers=(OWN,)),
-    Topic("stats/{service}", m.Stats, "pub", 1, "every service", ("rca status", "recorder"),
+    Topic("stats/{service}", m.Stats, "pub", 1, tools=('rca status', 'rca up'),
           doc="counters, drops, decode errors, latency",
           sensor_time=False, writers=(OWN,)),
 )

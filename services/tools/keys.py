@@ -4,13 +4,28 @@ from __future__ import annotations
 
 import argparse
 
-from shared.keys import TOPICS, Keys
+from shared.keys import OWN, TOPICS, Keys, Topic, matches
+from shared.manifest import inputs, services
 
 
 def _rate(rate_hz: float | None) -> str:
     if rate_hz is None:
         return "on demand"
     return f"{rate_hz:g} Hz" if rate_hz >= 1 else f"{rate_hz:.2f} Hz"
+
+
+def producers(t: Topic) -> str:
+    """Who puts the key (or answers it): its writers, the identities the router lets."""
+    return "every service" if t.writers == (OWN,) else " or ".join(t.writers)
+
+
+def consumers(t: Topic) -> str:
+    """Who reads it: the services whose manifest or core reads it (the recorder's
+    ``**``: every published key), the identities that may ask a queryable, and the
+    tools the table names."""
+    readers = [s.name for s in services() if t.kind == "pub"
+               and any(matches(p, t.name) or matches(t.name, p) for p in inputs(s))]
+    return ", ".join(dict.fromkeys(readers + list(t.askers) + list(t.tools)))
 
 
 def markdown_table(vehicle: str = "<v>") -> str:
@@ -20,8 +35,8 @@ def markdown_table(vehicle: str = "<v>") -> str:
         msg = t.model.__name__ if t.model else "(liveliness token)"
         if t.request is not None:
             msg = f"{t.request.__name__} → {msg}"
-        rows.append(f"| `{prefix}/{t.name}` | {msg} | {_rate(t.rate_hz)} | {t.producer} | "
-                    f"{', '.join(t.consumers)} |")
+        rows.append(f"| `{prefix}/{t.name}` | {msg} | {_rate(t.rate_hz)} | {producers(t)} | "
+                    f"{consumers(t)} |")
     return "\n".join(rows)
 
 

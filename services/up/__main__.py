@@ -88,7 +88,10 @@ def _raise_stop(signum, frame):
 
 
 def specs(args, endpoint: str, own_router: bool):
+    """The processes of this run, in start order: a router when none listens, then every
+    service whose manifest ``launch`` starts it with these arguments."""
     from services.up.supervisor import Spec
+    from shared.manifest import services
 
     rca = [sys.executable, "-m", "services.cli"]
     secure = ["--certs", args.secure] if args.secure else []
@@ -98,21 +101,10 @@ def specs(args, endpoint: str, own_router: bool):
     if own_router:
         out.append(Spec("router", rca + ["router", "--listen", endpoint, "--log-level",
                                          args.log_level] + secure))
-    terrain = ["terrain", "--backend", args.backend] + (["--model", args.model] if args.model
-                                                        else [])
-    out += [Spec("estimator", rca + ["estimator"] + common),
-            Spec("terrain", rca + terrain + common),
-            Spec("planner", rca + ["planner"] + common)]
-    if args.record:
-        out.append(Spec("recorder", rca + ["recorder", "--out", args.record, "--autostart"]
-                        + common))
-    if args.view:
-        out.append(Spec("viewer", rca + ["view", "--port", str(args.view)] + common))
-    if args.ros2 is not None:
-        out.append(Spec("ros2", rca + ["ros2", "--domain", str(args.ros2)] + common))
-    if not args.no_sim:
-        out.append(Spec("sim", rca + ["sim", "--scenario", args.scenario, "--speed",
-                                      str(args.speed), "--seed", str(args.seed)] + common))
+    for spec in services():
+        extra = spec.launch(args) if spec.launch else None
+        if extra is not None:
+            out.append(Spec(spec.name, rca + [spec.cli] + extra + common))
     return out
 
 
@@ -247,10 +239,7 @@ class StackRun:
 
     def stop(self) -> None:
         """Every process, in order: the recorder last, so the recording is complete."""
-        order = [n for n in ("sim", "viewer", "ros2", "planner", "terrain", "estimator",
-                             "recorder", "router")
-                 if n in self.sup.children]
-        self.codes = self.sup.stop(order)
+        self.codes = self.sup.stop()     # the reverse of the manifest's start order
 
     @property
     def success(self) -> bool:

@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 from shared import geometry
 from shared import messages as m
 from shared.keys import topic
+from shared.manifest import services
 
-SERVICES = ("sim", "estimator", "terrain", "planner", "recorder")
-MAIN_KEY = {"sim": "sensors/imu", "estimator": "state", "terrain": "terrain/costmap",
-            "planner": "cmd_vel", "recorder": None}
+#: the services a status lists even while down, and the key whose rate says each works
+SERVICES = tuple(s.name for s in services() if s.watched)
+MAIN_KEY = {s.name: s.main_output for s in services()}
 STALE_S = 3.0          # stats older than this (by the monitor's sensor clock) mean "down"
 LAG_S = 3.0            # a service whose newest input stamp lags the stack's by more: degraded
 SLOW = 0.5             # a main key below this fraction of its table rate: degraded

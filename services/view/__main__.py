@@ -27,17 +27,12 @@ import sys
 import threading
 import time
 
+from services.view.service import VIEWED
 from shared import messages as m
 from shared.service import add_bus_arguments
 
 log = logging.getLogger("rca.view")
 
-#: the keys shown, and the most messages a second of each (None: all)
-VIEWED = {"sensors/camera/image": "camera_hz", "sensors/camera/info": None,
-          "terrain/image_cost": "camera_hz", "terrain/costmap": None, "odom": None,
-          "state": "state_hz", "comfort": None, "state/spectrum": None, "planner/path": None,
-          "planner/status": None, "goal": None, "estop": None, "stats/*": None,
-          "sim/ground_truth": "state_hz"}
 CLIENT_TOPICS = ("/rca/goal", "/rca/estop")
 
 

@@ -1,0 +1,12 @@
+"""The simulator's manifest entry (``shared/manifest.py``)."""
+
+from shared.manifest import ServiceSpec
+
+SERVICE = ServiceSpec(
+    name="sim", watched=True, module="services.sim.__main__", order=70,
+    help="the simulated wheelchair: camera, IMU, odometry, points",
+    core="services.sim.core:SimCore", main_output="sensors/imu",
+    section=("base", "services.sim.config:BaseSettings"),
+    # started last: the sensors flow once every consumer listens
+    launch=lambda a: None if a.no_sim else ["--scenario", a.scenario, "--speed", str(a.speed),
+                                           "--seed", str(a.seed)])
