@@ -5,7 +5,9 @@
 # Once, before the first start:  rca certs init certs/
 #   (without rca installed: docker run --rm -v "$PWD/certs:/out" rca-nav certs init /out)
 # Add the simulator (no vehicle) with `docker compose --profile sim up`, the live
-# Foxglove view with `--profile view` (ws://<chair>:8765; it connects as the viewer).
+# Foxglove view with `--profile view` (published on the chair's 127.0.0.1:8765 only: reach it
+# through `ssh -L 8765:127.0.0.1:8765 chair`, then ws://127.0.0.1:8765; it connects as the
+# viewer and the app cannot publish).
 # (`rca ros2`, the ROS 2 / rmw_zenoh bridge, runs on the development bus only: see README.)
 # Tools on the host: rca status --certs certs/ --connect tls/127.0.0.1:7448
 
@@ -68,5 +70,5 @@ services:
     <<: *rca-service
     command: ["view", "--host", "0.0.0.0"]
     ports:
-      - "8765:8765"               # Foxglove -> Open connection -> ws://<chair>:8765
+      - "127.0.0.1:8765:8765"     # this host only: ssh -L 8765:127.0.0.1:8765 chair, then ws://127.0.0.1:8765
     profiles: ["view"]

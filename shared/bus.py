@@ -637,8 +637,15 @@ class Bus:
             c.refused += refused
             if stamp is not None:
                 c.stamp(stamp)
-                if stamp > self._newest_stamp:
+                if stamp > self._newest_stamp and topic(name).sensor_time:
                     self._newest_stamp = stamp
+
+    @property
+    def sensor_now(self) -> int:
+        """The newest sensor-time stamp this bus has put or taken (0: none yet): the stack's
+        time, for what a bridge or a tool puts into the stack."""
+        with self._count_lock:
+            return self._newest_stamp
 
     def add_counters(self, source: Callable[[], dict[str, int]]) -> None:
         """Add a node's own counters (``source()`` -> {name: count}) to its stats."""

@@ -82,11 +82,14 @@ class Ros2Bridge:
                  attachment=b.attachment(seq, msg.header.stamp, gid))
 
     def _on_goal(self, payload: bytes, rostype: str) -> None:
-        import time
-
+        """A ROS /goal_pose, stamped in the stack's sensor time (the newest stamp the bridge
+        has seen) and put as the goal."""
         from services.ros2 import bridge as b
         try:
-            goal = b.goal_of(b.deserialize(payload, rostype), time.time_ns())
+            now = self.bus.sensor_now
+            if not now:
+                raise ValueError("no sensor time seen yet, nothing to stamp it with")
+            goal = b.goal_of(b.deserialize(payload, rostype), now)
         except Exception as exc:          # a bad CDR payload or frame: counted, not fatal
             self.refused += 1
             log.warning("ros2: refused a /goal_pose: %s", exc)

@@ -25,13 +25,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from services.up.monitor import MAIN_KEY, SERVICES, StackMonitor
     from shared.bus import Bus, RequestError
+    from shared.manifest import services
 
     cfg = tool_config(args, "rca status")
     monitor = StackMonitor()
     try:
         with Bus(cfg, "status-cli", stats=False, wait_s=3.0, identity="operator") as bus:
-            bus.subscribe("stats/*", lambda msg: monitor.on("stats", msg))
-            bus.subscribe("terrain/costmap", lambda msg: monitor.on("costmap", msg), keep=1)
+            for spec in services():
+                name = f"stats/{spec.name}"
+                bus.subscribe(name, lambda msg, name=name: monitor.on(msg, name))
+            bus.subscribe("terrain/costmap", monitor.on, keep=1)
             time.sleep(args.wait)
             alive = set(bus.alive(1.0))
             try:

@@ -32,7 +32,8 @@ from pathlib import Path
 from shared.config import DEFAULT_ROUTER
 from shared.security import SECURE_ROUTER
 
-WATCH = ("sim/ground_truth", "comfort", "planner/status", "terrain/costmap", "stats/*")
+#: what the run watches: each service's stats on its own key, so they count under the key
+WATCH = ("sim/ground_truth", "comfort", "planner/status", "terrain/costmap")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -49,7 +50,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="sim real-time factor")
     parser.add_argument("--seed", type=int, default=0, help="sim seed")
     parser.add_argument("--router", help=f"router endpoint: used if one listens there, else "
-                        f"started (default {DEFAULT_ROUTER}, with --secure {SECURE_ROUTER})")
+                        f"started (default {DEFAULT_ROUTER}, with --secure {SECURE_ROUTER}, "
+                        f"started: a router already listening there is refused)")
     parser.add_argument("--secure", metavar="DIR", help="the secure bus, for a vehicle: every "
                         "link TLS with the certificates of DIR (rca certs init DIR), the router's "
                         "access rules on")
@@ -137,7 +139,7 @@ class StackRun:
 
     def start(self, bus) -> bool:
         """The router, then every service but the sim; the sim once they are all alive."""
-        for name in WATCH:
+        for name in WATCH + tuple(f"stats/{n}" for n in self.services):
             bus.subscribe(name, lambda msg, name=name: self.inbox.put((name, msg)))
         first = [n for n in self.services if n != "sim"]
         self.sup.start(*first)
@@ -158,7 +160,7 @@ class StackRun:
 
         if name is None:
             return
-        self.monitor.on(msg)
+        self.monitor.on(msg, name)
         if name == "sim/ground_truth" and self.target is None and self.goals:
             self.target = self.goals.pop(0)
             self._send(goal_pub, msg.header.stamp)
@@ -307,6 +309,10 @@ def run(args: argparse.Namespace) -> int:
             from shared.security import identity_files
             for who in ("router", "user", "operator"):
                 identity_files(args.secure, who)
+        endpoint = SECURE_ROUTER if args.secure else DEFAULT_ROUTER
+        if args.router is None and listening(endpoint):
+            raise ValueError(f"a router this run did not start listens on {endpoint}; "
+                             f"to use it, say so: --router {endpoint}")
     except (ConfigError, ValueError, OSError) as exc:
         print(f"rca up: {exc}", file=sys.stderr)
         return 2

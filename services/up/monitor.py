@@ -41,14 +41,25 @@ class StackMonitor:
     now: int = 0                       # newest sensor stamp seen, ns
     stops: list = field(default_factory=list)   # [reason, start s, duration s] per stop
     _stopped_since: int | None = None
+    _sensor_clock: bool = False        # a sensor-time key has set the clock
 
-    def on(self, msg) -> None:
+    def on(self, msg, key: str | None = None) -> None:
+        """One message, with the table name of the key it came on where known.  Stats count
+        under the service their key names (``stats/terrain``), whatever the payload says;
+        once a sensor-time key (which the bus gates against its clock) has been seen, only
+        those move the clock: stats are stamped by each service, and one bad stamp must
+        not make every other service look behind."""
         stamp = msg.header.stamp
-        self.now = max(self.now, stamp)
         if isinstance(msg, m.Stats):
-            self.stats[msg.service] = msg
-            self.stats_at[msg.service] = stamp
-        elif isinstance(msg, m.Costmap):
+            service = key.rpartition("/")[2] if key else msg.service
+            self.stats[service] = msg
+            self.stats_at[service] = stamp
+            if not self._sensor_clock:
+                self.now = max(self.now, stamp)
+            return
+        self.now = stamp if not self._sensor_clock else max(self.now, stamp)
+        self._sensor_clock = True
+        if isinstance(msg, m.Costmap):
             self.backend = msg.backend
             self.costmaps += 1
             self.first_costmap = self.first_costmap if self.first_costmap is not None else stamp

@@ -9,11 +9,13 @@ poses, and every other key (PMI, spectra, stats, planner status) as JSON.  Open
 Foxglove -> Open connection -> ``ws://<chair>:8765``; ``docs/foxglove-layout.json``
 opens the useful panels.
 
-The app may publish a goal or an estop (``ClientPublish``) on the channels
-``/rca/goal`` and ``/rca/estop`` (JSON: ``{"x": .., "y": ..}`` in odom, or
-``{"heading": rad}``; ``{"engaged": true}``).  On the secure bus they are put as this
-process's identity: ``viewer`` (the default) may put neither; ``--identity user``
-lets the app drive.  The camera goes out at most ``--camera-hz`` (2 Hz), the state at
+With ``--allow-publish`` the app may publish a goal or an estop (``ClientPublish``) on
+the channels ``/rca/goal`` and ``/rca/estop`` (JSON: ``{"x": .., "y": ..}`` in odom, or
+``{"heading": rad}``; ``{"engaged": true}``), stamped in the stack's sensor time.  On the
+secure bus they are put as this process's identity: ``viewer`` (the default) may put
+neither; ``--identity user`` lets the app drive.  It listens on 127.0.0.1 unless
+``--host`` says otherwise: reach it from another machine through an SSH tunnel
+(``ssh -L 8765:127.0.0.1:8765 chair``).  The camera goes out at most ``--camera-hz`` (2 Hz), the state at
 ``--state-hz`` (20 Hz); everything else as it comes.
 """
 
@@ -40,6 +42,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8765)
     parser.add_argument("--host", default="127.0.0.1",
                         help="listen address (0.0.0.0: every interface of the chair)")
+    parser.add_argument("--allow-publish", action="store_true", help=(
+        "let the app publish goals and estops on /rca/goal and /rca/estop (on the secure "
+        "bus the identity must also be one that may put them: --identity user)"))
     parser.add_argument("--camera-hz", type=float, default=2.0)
     parser.add_argument("--state-hz", type=float, default=20.0)
     add_bus_arguments(parser)
@@ -106,7 +111,8 @@ class View:
         self._client_channels: dict[int, str] = {}
         self.server = foxglove.start_server(
             name="rca", host=args.host, port=args.port, context=self.ctx,
-            capabilities=[Capability.ClientPublish], supported_encodings=["json"],
+            capabilities=[Capability.ClientPublish] if args.allow_publish else [],
+            supported_encodings=["json"],
             server_listener=_listener(self))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rca-view-map", daemon=True)
@@ -142,9 +148,13 @@ class View:
                 log.exception("view: %s could not be mapped", key)
 
     def from_app(self, topic: str, data: bytes) -> None:
-        """Called by the server for a message the app published: checked, then put."""
+        """Called by the server for a message the app published: checked, stamped in the
+        stack's sensor time (the newest stamp the view has seen), then put."""
         try:
-            key, msg = client_message(topic, data, time.time_ns())
+            now = self.bus.sensor_now
+            if not now:
+                raise ValueError(f"{topic}: no sensor time seen yet, nothing to stamp it with")
+            key, msg = client_message(topic, data, now)
         except (ValueError, KeyError, TypeError) as exc:
             self.refused += 1
             log.warning("view: refused from the app: %s", exc)

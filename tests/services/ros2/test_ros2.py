@@ -80,8 +80,11 @@ def test_a_ros_peer_sees_the_node_the_costmap_and_odom_and_its_goal_reaches_the_
             assert wait_until(lambda: cost_pub.matched and odom_pub.matched, 20)
             cost = np.full((80, 80), 0.25, np.float32)
 
+            sent: list[int] = []
+
             def publish():
                 stamp = time.time_ns()
+                sent.append(stamp)
                 cost_pub.put(m.Costmap(header=m.Header(stamp=stamp, frame_id="base_link"),
                                        resolution=0.1, origin_x=0.0, origin_y=-4.0, cost=cost,
                                        backend="rca"))
@@ -125,3 +128,4 @@ def test_a_ros_peer_sees_the_node_the_costmap_and_odom_and_its_goal_reaches_the_
     assert any("/MS/%/%/rca/%goal_pose/geometry_msgs::msg::dds_::PoseStamped_/" in tok
                for tok in tokens)
     assert goals[-1].point.x == pytest.approx(12.0) and goals[-1].point.y == pytest.approx(-3.0)
+    assert goals[-1].header.stamp in sent      # the stack's time: the newest stamp it saw

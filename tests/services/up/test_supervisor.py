@@ -107,3 +107,26 @@ def test_a_stop_lasts_as_its_stamps_say_and_never_across_a_clock_that_started_ov
     assert [(r, round(d, 2)) for r, _, d in mon.stops] == [
         ("state stale", 0.5), ("state stale", 0.8), ("costmap stale", 0.25)]
     assert "stops: state stale 2x 1.30 s; costmap stale 1x 0.25 s" in mon.summary(True, 3.0)
+
+
+def test_rca_up_refuses_a_router_it_did_not_start_unless_told_to_use_it(monkeypatch, capsys):
+    import services.up.__main__ as up
+    from services.cli import main
+    monkeypatch.setattr(up, "listening", lambda endpoint: True)   # someone else's router
+    assert main(["up", "--duration", "1"]) == 2
+    assert "a router this run did not start listens on tcp/127.0.0.1:7447; to use it, say " \
+        "so: --router tcp/127.0.0.1:7447" in capsys.readouterr().err
+
+
+def test_stats_count_under_their_key_and_a_bad_stamp_cannot_move_the_clock():
+    mon = StackMonitor()
+    alive = {"planner", "terrain"}
+    mon.on(_service_stats("planner", 10.0, "cmd_vel", 20.0), "stats/planner")
+    mon.on(m.Costmap(header=m.Header(stamp=10_000_000_000), resolution=0.1, origin_x=0,
+                     origin_y=0, cost=np.zeros((1, 1), np.float32), backend="rca"),
+           "terrain/costmap")
+    # a terrain key that says it is the planner, stamped 1000 s ahead
+    mon.on(_service_stats("planner", 1000.0, "cmd_vel", 0.0), "stats/terrain")
+    assert mon.stats["planner"].keys["cmd_vel"].rate_hz == 20.0
+    assert mon.now == 10_000_000_000
+    assert mon.health("planner", alive) == "up"

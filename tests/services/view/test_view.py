@@ -90,7 +90,8 @@ def test_a_foxglove_client_sees_the_channels_and_live_messages_and_can_send_a_go
     port = free_port()
     router = subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL,
                               cwd=ROOT)
-    view = subprocess.Popen(RCA + ["view", "--connect", endpoint, "--port", str(port)],
+    view = subprocess.Popen(RCA + ["view", "--connect", endpoint, "--port", str(port),
+                                   "--allow-publish"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     try:
         read_until(view.stdout, "rca view: ws://")
@@ -121,3 +122,5 @@ def test_a_foxglove_client_sees_the_channels_and_live_messages_and_can_send_a_go
     assert ch["rca/wheelchair/planner/path/scene"]["schemaName"] == "foxglove.SceneUpdate"
     assert all(len(out["got"][i]) > 0 for i in range(len(out["wanted"])))
     assert goals[-1].point.x == pytest.approx(4.5) and goals[-1].point.y == pytest.approx(-1.0)
+    # stamped in the stack's sensor time (the newest stamp the view saw), not the wall clock
+    assert 1_000_000_000 < goals[-1].header.stamp <= stamp[0]
