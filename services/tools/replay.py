@@ -2,7 +2,9 @@
 
 The bytes go out as they were recorded, so the stack cannot tell a replay from
 live sensors (the stamps are sensor time).  Stats, health and flagged (invalid)
-messages are not replayed.
+messages are not replayed, nor the commands (``estop``, ``goal``, ``cmd_vel``) unless
+``--topics`` names them one by one: a replay must not re-send an old estop release, goal
+or velocity to a stack that is driving.
 """
 
 from __future__ import annotations
@@ -13,6 +15,18 @@ import time
 from shared.service import add_bus_arguments, tool_config
 
 SKIP = ("stats/**", "health/**")
+COMMANDS = ("estop", "goal", "cmd_vel")       # replayed only when named exactly
+
+
+def replayed(name: str, topics: list[str]) -> bool:
+    """Whether a recorded key goes out again, given ``--topics``."""
+    from shared.keys import matches
+
+    if any(matches(p, name) for p in SKIP):
+        return False
+    if name in COMMANDS:
+        return name in topics
+    return any(matches(p, name) for p in topics)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -20,7 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", default="1", help="speed factor, or 'max' for as fast as possible")
     parser.add_argument("--loop", action="store_true")
     parser.add_argument("--topics", nargs="*", default=["**"],
-                        help="key names to replay (key expressions, e.g. sensors/**)")
+                        help="key names to replay (key expressions, e.g. sensors/**; the "
+                        "commands estop, goal and cmd_vel only when named)")
     parser.add_argument("--start", type=float, default=0.0, help="skip this many seconds")
     parser.add_argument("--duration", type=float, default=0.0, help="replay this long (0: all)")
     add_bus_arguments(parser)   # --vehicle remaps the vehicle id
@@ -33,12 +48,10 @@ def _names(key: str) -> str:
 def run(args: argparse.Namespace) -> int:
     from services.recorder.mcapio import info, read
     from shared.bus import Bus
-    from shared.keys import matches
 
     cfg = tool_config(args, "rca replay")
     rate = 0.0 if args.rate == "max" else float(args.rate)
-    wanted = [n for n in map(_names, info(args.files).channels)
-              if not any(matches(p, n) for p in SKIP) and any(matches(p, n) for p in args.topics)]
+    wanted = [n for n in map(_names, info(args.files).channels) if replayed(n, args.topics)]
     with Bus(cfg, "replay", stats=False, wait_s=5.0, identity="drivers") as bus:
         # declare every publisher first and let the subscribers' interest arrive: a publisher
         # declared mid-stream holds back its first messages, and the keys would then arrive
