@@ -268,6 +268,13 @@ class Comfort(Stamped):
 
 # --- terrain ------------------------------------------------------------------------------
 
+def _same_shape(msg):
+    """A confidence layer, where there is one, covers what the costs cover."""
+    if msg.confidence is not None and msg.confidence.shape != msg.cost.shape:
+        raise ValueError(f"confidence is {msg.confidence.shape}, cost {msg.cost.shape}")
+    return msg
+
+
 class Costmap(Stamped):
     """``terrain/costmap``: bird's-eye grid of comfort cost in ``header.frame_id``.
 
@@ -282,6 +289,14 @@ class Costmap(Stamped):
     cost: NDArray["float32", (None, None)]
     backend: str
     model_id: str = ""
+    confidence: NDArray["float32", (None, None)] | None = Field(default=None, description=(
+        "per cell, how familiar the ground is to the model's training data, in [0, 1] (0.5: "
+        "as unfamiliar as the least familiar 5 % of held-out training patches); NaN where "
+        "unseen; None: the backend has none (docs/model-contract.md)"))
+
+    @model_validator(mode="after")
+    def _layers(self):
+        return _same_shape(self)
 
 
 class ImageCost(Stamped):
@@ -291,10 +306,16 @@ class ImageCost(Stamped):
     image_height: int = Field(gt=0)
     boxes: NDArray["int32", (None, 4)] = Field(description="x0, y0, x1, y1 per patch, px")
     cost: NDArray["float32", (None,)]
+    confidence: NDArray["float32", (None,)] | None = Field(
+        default=None, description="per patch, as the costmap's confidence; None: none")
     rows: int = Field(ge=0)
     cols: int = Field(ge=0)
     backend: str
     model_id: str = ""
+
+    @model_validator(mode="after")
+    def _layers(self):
+        return _same_shape(self)
 
 
 class BackendRequest(Stamped):

@@ -9,6 +9,7 @@ from typing import Literal
 import numpy as np
 from annotated_types import Ge, Gt
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from shared import geometry
 from shared import messages as m
@@ -111,13 +112,29 @@ def for_annotation(ann, metadata=()):
     raise NotImplementedError(f"no strategy for {ann!r}")
 
 
-def for_type(model: type[m.Message]):
-    if model in SPECIAL:
-        return SPECIAL[model]()
+def _fields(model: type[m.Message], skip=()) -> dict:
     fields = {}
     for name, field in model.model_fields.items():
+        if name in skip:
+            continue
         ann = field.annotation
         if field.metadata:
             ann = typing.Annotated[ann, *field.metadata]
         fields[name] = for_annotation(ann)
-    return st.builds(model, **fields)
+    return fields
+
+
+def layered(model: type[m.Message]):
+    """A message with a ``cost`` array and, or not, a ``confidence`` layer of its shape."""
+    def add(d):
+        layer = hnp.arrays(np.float32, d["cost"].shape, elements=st.floats(0, 1, width=32))
+        return st.one_of(st.none(), layer).map(lambda c: model(**d, confidence=c))
+    return st.fixed_dictionaries(_fields(model, skip=("confidence",))).flatmap(add)
+
+
+def for_type(model: type[m.Message]):
+    if model in SPECIAL:
+        return SPECIAL[model]()
+    if model in (m.Costmap, m.ImageCost):
+        return layered(model)
+    return st.builds(model, **_fields(model))

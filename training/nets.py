@@ -9,6 +9,8 @@ and second order statistics DEP's encoding layer is built on.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -101,16 +103,50 @@ class SemanticNet(nn.Module):
         return self.head(orderless_pool(self.trunk(x)))
 
 
-class ServedCost(nn.Module):
-    """What is exported: normalised patches in, ``cost`` N x 1 and ``spectrum`` N x 387
-    amplitudes out (the spectrum head predicts standardised log amplitudes)."""
+class Familiarity(nn.Module):
+    """How familiar a patch is to the training data: the mean distance ``d`` of its pooled
+    trunk features (standardised by the training statistics) to their ``k`` nearest in a
+    bank of training patches, as the confidence 2^-(d / d95)^2: 1 on the training data,
+    0.5 where ``d`` is the 95th percentile of the held-out training patches' distances."""
 
-    def __init__(self, net: CostNet, log_mean, log_std, eps: float):
+    def __init__(self, bank, mean, std, k: int, d95: float):
         super().__init__()
-        self.net, self.eps = net, float(eps)
+        self.k, self.d95 = int(k), float(d95)
+        bank = (torch.as_tensor(bank, dtype=torch.float32) - torch.as_tensor(mean)) \
+            / torch.as_tensor(std)
+        self.register_buffer("bank", bank)
+        self.register_buffer("bank_sq", (bank * bank).sum(1)[None, :])
+        self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
+        self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
+
+    def distance(self, pooled):
+        f = (pooled - self.mean) / self.std
+        d2 = (f * f).sum(1, keepdim=True) + self.bank_sq - 2.0 * f @ self.bank.T
+        nearest = torch.topk(torch.clamp(d2, min=0.0), self.k, dim=1, largest=False).values
+        return torch.sqrt(nearest).mean(1)
+
+    def forward(self, pooled):
+        r = self.distance(pooled) / self.d95
+        return torch.exp(-math.log(2.0) * r * r)[:, None]
+
+
+class ServedCost(nn.Module):
+    """What is exported: normalised patches in, ``cost`` N x 1, ``spectrum`` N x 387
+    amplitudes (the spectrum head predicts standardised log amplitudes) and, with a
+    :class:`Familiarity`, ``confidence`` N x 1 out."""
+
+    def __init__(self, net: CostNet, log_mean, log_std, eps: float,
+                 familiarity: Familiarity | None = None):
+        super().__init__()
+        self.net, self.eps, self.familiarity = net, float(eps), familiarity
         self.register_buffer("log_mean", torch.as_tensor(log_mean, dtype=torch.float32))
         self.register_buffer("log_std", torch.as_tensor(log_std, dtype=torch.float32))
 
     def forward(self, patches):
-        z, cost = self.net(patches)
-        return cost, torch.clamp(torch.exp(z * self.log_std + self.log_mean) - self.eps, min=0.0)
+        pooled = orderless_pool(self.net.trunk(patches))
+        z = self.net.encoder(pooled)
+        spectrum = torch.clamp(torch.exp(self.net.spectrum(z) * self.log_std + self.log_mean)
+                               - self.eps, min=0.0)
+        if self.familiarity is None:
+            return self.net.cost(z), spectrum
+        return self.net.cost(z), spectrum, self.familiarity(pooled)

@@ -1,7 +1,7 @@
 """The training pipeline, step by step, each step's result kept in the work folder.
 
 ``Pipeline(dataset, work, settings)`` runs ``clusters``, ``costs``, ``model``,
-``semantic``, ``semantic_comfort``, ``export`` and ``report``; each step loads what the steps before it
+``familiarity``, ``semantic``, ``semantic_comfort``, ``export`` and ``report``; each step loads what the steps before it
 left in ``work/`` and skips itself when its result is there for the same
 settings, so ``rca train all`` resumes where it stopped (mid-step too: every
 epoch is checkpointed).
@@ -33,6 +33,8 @@ from training.sessions import DatasetError
 from training.settings import TrainSettings
 
 log = logging.getLogger("rca.train")
+FAMILIARITY_BANK = 2048   # training patches the confidence compares a patch with
+FAMILIARITY_K = 5         # its nearest in the bank, averaged
 PURE = 0.999            # windows all on one class count for the clustering metrics
 RIDE_RATE_HZ = 200.0    # the spectra's sample rate (shared.spectra.windows_from_states)
 RIDE_KNOTS = 21         # of the cost -> ride map in the model's metadata
@@ -207,6 +209,44 @@ class Pipeline:
                 out[f"spearman_within_{klass}"], out[f"spearman_within_{klass}_p"] = rho, p
         return out
 
+    def familiarity(self) -> dict:
+        """Confidence per patch (docs/model-contract.md): a bank of ``FAMILIARITY_BANK``
+        training camera patches' pooled trunk features (the cost network's, a random
+        sample), and ``d95``, the 95th percentile of the held-out camera patches' mean
+        distance to their ``FAMILIARITY_K`` nearest in the bank: a confidence of 0.5 is as
+        unfamiliar as the least familiar 5 % of held-out training patches."""
+        from training.nets import CostNet, Familiarity, orderless_pool
+
+        key = self.s.digest("dataset", "texture", "clusters", "costs", "model") + \
+            f":familiarity:{FAMILIARITY_BANK}:{FAMILIARITY_K}"
+        if (state := self._cached("familiarity.pt", key)) is not None:
+            return state
+        net = CostNet(self.spectra_z.shape[1])
+        net.load_state_dict(self.model()["net"])
+        x = self.inputs(self.s.model.input_size)
+        net.eval()
+        with torch.no_grad():
+            pooled = torch.cat([orderless_pool(net.trunk(x[i:i + 512]))
+                                for i in range(0, len(x), 512)]).numpy()
+        cols = self.ds.columns
+        train = self.split.train[cols["view"][self.split.train] == "camera"]
+        test = self.split.test[cols["view"][self.split.test] == "camera"]
+        rng = np.random.default_rng(self.s.seed)
+        bank = pooled[np.sort(rng.choice(train, min(FAMILIARITY_BANK, len(train)),
+                                         replace=False))]
+        mean, std = pooled[train].mean(0), pooled[train].std(0) + 1e-6
+        probe = Familiarity(bank, mean, std, FAMILIARITY_K, 1.0)
+        with torch.no_grad():
+            d = probe.distance(torch.as_tensor(pooled[test])).numpy()
+        d95 = float(np.quantile(d, 0.95))
+        conf = np.exp2(-(d / d95) ** 2)
+        metrics = {"bank": int(len(bank)), "k": FAMILIARITY_K, "d95": d95,
+                   "test_patches": int(len(test)),
+                   "test_mean_confidence": float(conf.mean()),
+                   "test_below_half": float(np.mean(conf < 0.5))}
+        return self._save("familiarity.pt", {"key": key, "bank": bank, "mean": mean, "std": std,
+                                             "metrics": metrics})
+
     def ride_units(self) -> dict:
         """Costs in ride units: on the held-out windows (one camera view each), a monotone
         (isotonic) map from the cost model's prediction to the Wk-weighted r.m.s. of the
@@ -302,7 +342,7 @@ class Pipeline:
 
     def export(self, out_dir: str | Path) -> dict:
         from training.export import contract_metadata, export
-        from training.nets import CostNet, SemanticNet, ServedCost
+        from training.nets import CostNet, Familiarity, SemanticNet, ServedCost
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -312,17 +352,22 @@ class Pipeline:
         m = self.model()
         net = CostNet(self.spectra_z.shape[1])
         net.load_state_dict(m["net"])
-        served = ServedCost(net, self.log_mean, self.log_std, SPECTRUM_EPS)
+        fam = self.familiarity()
+        served = ServedCost(net, self.log_mean, self.log_std, SPECTRUM_EPS, Familiarity(
+            fam["bank"], fam["mean"], fam["std"], fam["metrics"]["k"], fam["metrics"]["d95"]))
         metrics = {"clusters": self.clusters()["metrics"], "costs": self.costs()["metrics"],
                    "model": m["metrics"]}
         meta = contract_metadata(
             "rca", patch, s.model.input_size, self.mean, self.std,
             {"cost": "traversal cost in [0, 1]", "spectrum": "predicted amplitude spectra, "
-             "roll rate | pitch rate | accel z, 129 bins each"},
+             "roll rate | pitch rate | accel z, 129 bins each",
+             "confidence": "familiarity in [0, 1]: 0.5 as unfamiliar as the least familiar "
+             "5 % of held-out training patches"},
             self.ds.digest, _finite(metrics), asdict(s), self.commit,
             **{"rca.cost_table": self.costs()["table"], "rca.grounds": self.ds.info["classes"],
-               "rca.ride_units": _finite(self.ride_units())})
-        results["rca"] = export(served, out / "rca.onnx", ["cost", "spectrum"],
+               "rca.ride_units": _finite(self.ride_units()),
+               "rca.confidence": _finite(fam["metrics"])})
+        results["rca"] = export(served, out / "rca.onnx", ["cost", "spectrum", "confidence"],
                                 s.model.input_size, meta,
                                 self.inputs(s.model.input_size)[probe_rows])
         if len(self.classes) >= 2:
@@ -351,7 +396,8 @@ class Pipeline:
         summary = {"split": self.split.how, "train_samples": int(len(self.split.train)),
                    "test_samples": int(len(self.split.test)), "device": str(self.device),
                    "clusters": self.clusters()["metrics"], "costs": self.costs()["metrics"],
-                   "model": self.model()["metrics"], "ride_units": self.ride_units()}
+                   "model": self.model()["metrics"], "ride_units": self.ride_units(),
+                   "familiarity": self.familiarity()["metrics"]}
         if len(self.classes) >= 2:
             summary["semantic"] = self.semantic()["metrics"]
             summary["semantic-comfort"] = self.semantic_comfort()["metrics"]

@@ -145,6 +145,12 @@ def _model_lines(summary: dict) -> list[str]:
         lines += ["", f"RCA's costs in ride units ({r['measure']}; isotonic on {r['windows']} "
                   f"held-out windows, Spearman {_fmt(r['spearman'])}): " + ", ".join(
                       f"{c} → {v}" for c, v in zip(r["cost"][::4], r["value"][::4]))]
+    if "familiarity" in summary:
+        f = summary["familiarity"]
+        lines += ["", f"RCA's confidence (familiarity, {f['k']} nearest of {f['bank']} training "
+                  f"patches; 0.5 at d95 = {_fmt(f['d95'])}): held-out mean "
+                  f"{_fmt(f['test_mean_confidence'])}, below 0.5 "
+                  f"{100 * f['test_below_half']:.1f} % of {f['test_patches']} patches"]
     for name, how in (("semantic", "human assessment"),
                       ("semantic-comfort", "the mean RCA training cost of the class, "
                                            "in ride units")):

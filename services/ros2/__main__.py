@@ -45,21 +45,22 @@ class Ros2Bridge:
         session = bus.session
         zid = str(session.info.zid())
         self._tokens = [session.liveliness().declare_token(b.node_token(domain, zid, 0, node))]
-        self._pubs: dict[str, tuple] = {}
+        self._pubs: dict[str, list[tuple]] = {}
         self._seq = 0
         self._lock = threading.Lock()
         self.refused = 0
         entity = 1
-        for key, (ros_topic, rostype, convert) in b.PUBLISHED.items():
+        for key, ros_topic, rostype, convert in b.PUBLISHED:
             ep = b.Endpoint(ros_topic, rostype, "MP", entity)
             gid = zid.encode()[:8].ljust(8, b"0") + entity.to_bytes(8, "little")
             zpub = session.declare_publisher(b.topic_key(domain, ros_topic, rostype))
-            self._pubs[key] = (zpub, rostype, convert, gid)
+            self._pubs.setdefault(key, []).append((zpub, rostype, convert, gid))
             self._tokens.append(session.liveliness().declare_token(
                 b.endpoint_token(domain, zid, 0, node, ep)))
+            entity += 1
+        for key in self._pubs:
             bus.subscribe(key, lambda msg, key=key: self._publish(key, msg),
                           keep=1 if key == "sensors/camera/image" else None)
-            entity += 1
         self._goal = bus.publisher("goal")
         for ros_topic, (rostype, _ours) in b.SUBSCRIBED.items():
             ep = b.Endpoint(ros_topic, rostype, "MS", entity)
@@ -74,12 +75,15 @@ class Ros2Bridge:
     def _publish(self, key: str, msg: m.Message) -> None:
         from services.ros2 import bridge as b
 
-        zpub, rostype, convert, gid = self._pubs[key]
-        with self._lock:
-            self._seq += 1
-            seq = self._seq
-        zpub.put(b.serialize(convert(msg), rostype),
-                 attachment=b.attachment(seq, msg.header.stamp, gid))
+        for zpub, rostype, convert, gid in self._pubs[key]:
+            ros_msg = convert(msg)
+            if ros_msg is None:
+                continue
+            with self._lock:
+                self._seq += 1
+                seq = self._seq
+            zpub.put(b.serialize(ros_msg, rostype),
+                     attachment=b.attachment(seq, msg.header.stamp, gid))
 
     def _on_goal(self, payload: bytes, rostype: str) -> None:
         """A ROS /goal_pose, stamped in the stack's sensor time (the newest stamp the bridge

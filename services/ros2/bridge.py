@@ -120,8 +120,18 @@ def _pose(p: m.Pose):
 def occupancy_grid(cm: m.Costmap):
     """``nav_msgs/msg/OccupancyGrid`` in base_link: cost 0..1 as 0..100, unknown as -1; row
     y, column x from the origin corner (as our costmap)."""
+    return _grid(cm, cm.cost)
+
+
+def confidence_grid(cm: m.Costmap):
+    """The costmap's confidence layer as an ``OccupancyGrid`` (0..1 as 0..100, unseen -1);
+    None when the backend gives none."""
+    return None if cm.confidence is None else _grid(cm, cm.confidence)
+
+
+def _grid(cm: m.Costmap, layer: np.ndarray):
     t = _types()
-    cost = np.asarray(cm.cost, np.float32)
+    cost = np.asarray(layer, np.float32)
     rows, cols = cost.shape
     data = np.where(np.isfinite(cost), np.clip(np.rint(cost * 100), 0, 100), -1).astype(np.int8)
     info = t["nav_msgs/msg/MapMetaData"](
@@ -197,15 +207,16 @@ def deserialize(data: bytes, rostype: str):
     return typestore().deserialize_cdr(data, rostype)
 
 
-#: our key -> (ROS topic, ROS type, converter)
-PUBLISHED = {
-    "terrain/costmap": ("/rca/costmap", "nav_msgs/msg/OccupancyGrid", occupancy_grid),
-    "odom": ("/odom", "nav_msgs/msg/Odometry", odometry),
-    "sensors/imu": ("/imu", "sensor_msgs/msg/Imu", imu),
-    "comfort": ("/rca/comfort", "std_msgs/msg/Float32MultiArray", comfort),
-    "sensors/camera/image": ("/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
-                             compressed_image),
-    "cmd_vel": ("/cmd_vel", "geometry_msgs/msg/Twist", lambda c: twist(c.twist)),
-}
+#: (our key, ROS topic, ROS type, converter); a converter's None publishes nothing
+PUBLISHED = (
+    ("terrain/costmap", "/rca/costmap", "nav_msgs/msg/OccupancyGrid", occupancy_grid),
+    ("terrain/costmap", "/rca/confidence", "nav_msgs/msg/OccupancyGrid", confidence_grid),
+    ("odom", "/odom", "nav_msgs/msg/Odometry", odometry),
+    ("sensors/imu", "/imu", "sensor_msgs/msg/Imu", imu),
+    ("comfort", "/rca/comfort", "std_msgs/msg/Float32MultiArray", comfort),
+    ("sensors/camera/image", "/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
+     compressed_image),
+    ("cmd_vel", "/cmd_vel", "geometry_msgs/msg/Twist", lambda c: twist(c.twist)),
+)
 #: ROS topic -> (ROS type, our key)
 SUBSCRIBED = {"/goal_pose": ("geometry_msgs/msg/PoseStamped", "goal")}

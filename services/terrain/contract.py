@@ -36,19 +36,29 @@ class TerrainModel:
     session: Any                  # onnxruntime.InferenceSession
     #: an rca model's ``rca.ride_units`` knots (cost, m/s²), or None: costs served as they are
     ride: tuple[np.ndarray, np.ndarray] | None = None
+    #: the model has a ``confidence`` output (familiarity per patch)
+    confident: bool = False
 
     def run(self, patches: np.ndarray) -> np.ndarray:
         """N x 3 x S x S normalised patches -> N costs in [0, 1] (in ride units where the
         model carries its map: the ride measure over ``RIDE_FULL_SCALE``)."""
+        return self.infer(patches)[0]
+
+    def infer(self, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Costs as :meth:`run`, and each patch's confidence in [0, 1] where the model has
+        that output (None where not), from one pass."""
         if self.kind == "rca":
-            (cost,) = self.session.run(["cost"], {"patches": patches})
-            cost = np.clip(cost[:, 0], 0.0, 1.0)
+            names = ["cost", "confidence"] if self.confident else ["cost"]
+            out = self.session.run(names, {"patches": patches})
+            cost = np.clip(out[0][:, 0], 0.0, 1.0)
             if self.ride is not None:
                 cost = np.clip(np.interp(cost, *self.ride) / RIDE_FULL_SCALE, 0.0, 1.0)
-            return cost.astype(np.float32)
+            confidence = np.clip(out[1][:, 0], 0.0, 1.0).astype(np.float32) \
+                if self.confident else None
+            return cost.astype(np.float32), confidence
         (logits,) = self.session.run(["logits"], {"patches": patches})
         table = np.array([self.class_costs[c] for c in self.classes], np.float32)
-        return table[np.argmax(logits, axis=1)]
+        return table[np.argmax(logits, axis=1)], None
 
 
 def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = None,
@@ -71,9 +81,11 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
     model = TerrainModel(path=str(p), model_id=f"{p.name}@{hashlib.sha256(data).hexdigest()[:12]}",
                          kind=kind, patch_size=patch, input_size=size, mean=mean, std=std,
                          classes=classes, class_costs=costs, metadata=meta, session=session,
-                         ride=_ride_units(path, meta) if kind == "rca" else None)
+                         ride=_ride_units(path, meta) if kind == "rca" else None,
+                         confident=kind == "rca" and any(o.name == "confidence"
+                                                         for o in session.get_outputs()))
     _check_test_run(path, session, kind, size)
-    model.run(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
+    model.infer(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
     return model
 
 
@@ -159,6 +171,8 @@ def _check_outputs(path: str, session, kind: str, meta: dict[str, str],
             raise ContractError(f"{path}: an rca model needs output 'cost' N x 1")
         if "spectrum" in outputs and outputs["spectrum"][1:] != [387]:
             raise ContractError(f"{path}: output 'spectrum' must be N x 387")
+        if "confidence" in outputs and outputs["confidence"][1:] != [1]:
+            raise ContractError(f"{path}: output 'confidence' must be N x 1")
         return [], {}
     try:
         classes = list(json.loads(meta["rca.classes"]))
@@ -189,5 +203,6 @@ def _check_test_run(path: str, session, kind: str, size: int) -> None:
         if value.shape[0] != 2 or not np.all(np.isfinite(value)):
             raise ContractError(f"{path}: output {name!r} of the test run is not 2 rows of "
                                 f"finite values")
-    if kind == "rca" and not np.all((results["cost"] >= 0) & (results["cost"] <= 1)):
-        raise ContractError(f"{path}: 'cost' of the test run is outside [0, 1]")
+    for name in ("cost", "confidence") if kind == "rca" else ():
+        if name in results and not np.all((results[name] >= 0) & (results[name] <= 1)):
+            raise ContractError(f"{path}: {name!r} of the test run is outside [0, 1]")

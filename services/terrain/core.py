@@ -181,11 +181,11 @@ class TerrainCore:
                              f"{self.camera.width}x{self.camera.height}")
         factor = self.reduction(backend, image.encoding)
         if factor is None:
-            costs = backend.patch_costs(None, self.grid)
+            costs, confidence = backend.patch_scores(None, self.grid)
         else:
             camera, patches = self._at(factor)
             pixels = camera.undistort_image(np.ascontiguousarray(image.to_rgb(factor)))
-            costs = backend.patch_costs(pixels, patches)
+            costs, confidence = backend.patch_scores(pixels, patches)
         grid = backend.grid_costs(self.projection)
         if grid is None:
             if costs is None:
@@ -199,9 +199,11 @@ class TerrainCore:
             header=m.Header(stamp=stamp, frame_id=image.header.frame_id or "camera_optical"),
             image_width=image.width, image_height=image.height, boxes=self.grid.boxes,
             cost=np.asarray(costs, np.float32), rows=self.grid.rows, cols=self.grid.cols,
-            backend=backend.name, model_id=backend.model_id)
+            backend=backend.name, model_id=backend.model_id,
+            confidence=None if confidence is None else np.asarray(confidence, np.float32))
         costmap = m.Costmap(
             header=m.Header(stamp=stamp, frame_id="base_link"), resolution=self.s.resolution,
             origin_x=self.projection.origin_x, origin_y=self.projection.origin_y,
-            cost=grid.astype(np.float32), backend=backend.name, model_id=backend.model_id)
+            cost=grid.astype(np.float32), backend=backend.name, model_id=backend.model_id,
+            confidence=None if confidence is None else self.projection.costmap(confidence))
         return image_cost, costmap

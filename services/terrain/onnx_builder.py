@@ -46,16 +46,25 @@ def _io(size: int, outputs: dict[str, int]):
     return inp, outs
 
 
-def brightness_model(path, size: int = 16, gain: float = -4.0, meta: dict | None = None) -> str:
-    """cost = sigmoid(gain * mean normalised brightness): dark patches cost more (gain < 0)."""
+def brightness_model(path, size: int = 16, gain: float = -4.0, meta: dict | None = None,
+                     confidence: float | None = None) -> str:
+    """cost = sigmoid(gain * mean normalised brightness): dark patches cost more (gain < 0).
+    With ``confidence``: a ``confidence`` output, ``confidence`` x sigmoid(4 x brightness)
+    (bright patches are the familiar ones; a ``confidence`` above 2 breaks the contract)."""
     from onnx import helper, numpy_helper
-    inp, outs = _io(size, {"cost": 1})
-    w = numpy_helper.from_array(np.full((3, 1), gain / 3, np.float32), "w")
+    inp, outs = _io(size, {"cost": 1, **({"confidence": 1} if confidence is not None else {})})
+    inits = [numpy_helper.from_array(np.full((3, 1), gain / 3, np.float32), "w")]
     nodes = [helper.make_node("GlobalAveragePool", ["patches"], ["gap"]),
              helper.make_node("Flatten", ["gap"], ["flat"]),
              helper.make_node("MatMul", ["flat", "w"], ["logit"]),
              helper.make_node("Sigmoid", ["logit"], ["cost"])]
-    graph = helper.make_graph(nodes, "brightness", [inp], outs, [w])
+    if confidence is not None:
+        inits += [numpy_helper.from_array(np.full((3, 1), 4.0 / 3, np.float32), "wc"),
+                  numpy_helper.from_array(np.array(confidence, np.float32), "scale")]
+        nodes += [helper.make_node("MatMul", ["flat", "wc"], ["clogit"]),
+                  helper.make_node("Sigmoid", ["clogit"], ["csig"]),
+                  helper.make_node("Mul", ["csig", "scale"], ["confidence"])]
+    graph = helper.make_graph(nodes, "brightness", [inp], outs, inits)
     return _save(graph, {**_metadata("rca", size), **(meta or {})}, path)
 
 

@@ -31,6 +31,14 @@ def _pose(p: m.Pose):
                                              z=p.orientation.z, w=p.orientation.w))
 
 
+def grid_layers(msg: m.Costmap) -> tuple[list[str], bytes]:
+    """A costmap's layers as a Grid's float32 fields, interleaved per cell: the cost, and
+    the confidence where there is one."""
+    names = ["cost"] + (["confidence"] if msg.confidence is not None else [])
+    layers = [msg.cost] + ([msg.confidence] if msg.confidence is not None else [])
+    return names, np.ascontiguousarray(np.stack(layers, axis=-1), dtype="<f4").tobytes()
+
+
 class FoxgloveMapping:
     """Our messages on foxglove channels of one ``foxglove.Context``: what the context's
     sinks get (an MCAP file for ``rca export foxglove``, the WebSocket server of
@@ -78,16 +86,18 @@ class FoxgloveMapping:
                     height=msg.height, encoding=msg.encoding, step=step, data=bytes(msg.data)),
                     log_time=log_time)
         elif isinstance(msg, m.Costmap):
-            rows, cols = msg.cost.shape
+            names, data = grid_layers(msg)
+            cols, cell = msg.cost.shape[1], 4 * len(names)
             self._channel(key, fc.GridChannel).log(fm.Grid(
                 timestamp=stamp, frame_id=msg.header.frame_id,
                 pose=fm.Pose(position=fm.Vector3(x=msg.origin_x, y=msg.origin_y, z=0.0),
                              orientation=fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
                 column_count=cols, cell_size=fm.Vector2(x=msg.resolution, y=msg.resolution),
-                row_stride=cols * 4, cell_stride=4,
-                fields=[fm.PackedElementField(name="cost", offset=0,
-                                              type=fm.PackedElementFieldNumericType.Float32)],
-                data=np.ascontiguousarray(msg.cost, dtype="<f4").tobytes()), log_time=log_time)
+                row_stride=cols * cell, cell_stride=cell,
+                fields=[fm.PackedElementField(name=name, offset=4 * i,
+                                              type=fm.PackedElementFieldNumericType.Float32)
+                        for i, name in enumerate(names)],
+                data=data), log_time=log_time)
         elif isinstance(msg, m.ImageCost):
             self._annotations(key, msg, stamp, log_time)
             self._json(key, msg, log_time)

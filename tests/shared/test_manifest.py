@@ -46,7 +46,7 @@ def test_commands_identities_sections_and_the_monitor_derive_from_the_specs():
 
 def test_the_ros2_bridge_reads_what_its_manifest_says():
     from services.ros2.bridge import PUBLISHED
-    assert tuple(PUBLISHED) == service("ros2").reads
+    assert tuple(dict.fromkeys(key for key, *_ in PUBLISHED)) == service("ros2").reads
 
 
 def _up_args(*argv: str) -> argparse.Namespace:

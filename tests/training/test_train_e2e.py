@@ -1,5 +1,6 @@
 """``rca train all --profile quick`` on a short recorded session, and what it refuses."""
 
+import json
 import math
 from pathlib import Path
 
@@ -53,9 +54,15 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
         assert np.isfinite(costmap.cost).sum() > 1000
         meta = backend.model.metadata
         assert meta["rca.kind"] == kind and len(meta["rca.data_digest"]) == 64
+        if kind == "rca":     # confidence per patch, calibrated on the held-out patches
+            fam = json.loads(meta["rca.confidence"])
+            assert image_cost.confidence is not None and costmap.confidence is not None
+            assert np.all((image_cost.confidence >= 0) & (image_cost.confidence <= 1))
+            assert fam["d95"] > 0 and abs(fam["test_below_half"] - 0.05) < 0.01
     report = (trained / "report.md").read_text()
     for part in ("clustering NMI", "spectrum MSE", "| semantic accuracy", "rca.onnx",
                  "semantic-comfort accuracy", "class costs (human assessment)",
+                 "RCA's confidence (familiarity",
                  "report/features.png"):
         assert part in report
     assert (trained / "report" / "features.png").stat().st_size > 1000

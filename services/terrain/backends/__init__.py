@@ -48,6 +48,12 @@ class Backend(ABC):
         """Costs of the patches of an undistorted RGB frame, decoded at the scale ``pixels``
         asks for (``grid`` is at that scale); None: see ``grid_costs``."""
 
+    def patch_scores(self, image: np.ndarray | None, grid: PatchGrid
+                     ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The patches' costs and, where the backend knows it, their confidence (in
+        [0, 1], None: none): what the service asks for."""
+        return self.patch_costs(image, grid), None
+
     def grid_costs(self, projection: GroundProjection) -> np.ndarray | None:
         """A costmap made without the image (geometry); None for image backends."""
         return None

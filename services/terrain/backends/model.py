@@ -28,7 +28,10 @@ class ModelBackend(Backend):
         return np.ascontiguousarray(out.transpose(0, 3, 1, 2))
 
     def patch_costs(self, image, grid):
-        return self.model.run(self.patches(image, grid))
+        return self.patch_scores(image, grid)[0]
+
+    def patch_scores(self, image, grid):
+        return self.model.infer(self.patches(image, grid))
 
 
 def load_model_backend(name: str, kind: str, settings: TerrainSettings, model_path: str | None,

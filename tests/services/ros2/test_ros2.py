@@ -129,3 +129,15 @@ def test_a_ros_peer_sees_the_node_the_costmap_and_odom_and_its_goal_reaches_the_
                for tok in tokens)
     assert goals[-1].point.x == pytest.approx(12.0) and goals[-1].point.y == pytest.approx(-3.0)
     assert goals[-1].header.stamp in sent      # the stack's time: the newest stamp it saw
+
+
+def test_the_confidence_layer_goes_out_as_its_own_occupancy_grid():
+    cost = np.array([[0.2, np.nan], [0.9, 0.5]], np.float32)
+    cm = m.Costmap(header=m.Header(stamp=5, frame_id="base_link"), resolution=0.1,
+                   origin_x=0.0, origin_y=-0.1, cost=cost, backend="rca",
+                   confidence=np.array([[0.95, np.nan], [0.1, 0.5]], np.float32))
+    topics = [topic for key, topic, *_ in b.PUBLISHED if key == "terrain/costmap"]
+    assert topics == ["/rca/costmap", "/rca/confidence"]
+    assert list(np.asarray(b.confidence_grid(cm).data)) == [95, -1, 10, 50]
+    assert list(np.asarray(b.occupancy_grid(cm).data)) == [20, -1, 90, 50]
+    assert b.confidence_grid(cm.model_copy(update={"confidence": None})) is None

@@ -166,15 +166,15 @@ def test_a_swap_under_a_burst_loses_no_frame(models):
     image = frame(lanes_frame("asphalt", "gravel"))
     new = make_backend("semantic", s)
     in_frame, swapped = threading.Event(), threading.Event()
-    serve = old.patch_costs
+    serve = old.patch_scores
 
-    def patch_costs(pixels, grid):
+    def patch_scores(pixels, grid):
         if core.frames == 20:                 # frame 20 is being evaluated
             in_frame.set()
             assert swapped.wait(10), "the swap never came"
         return serve(pixels, grid)
 
-    old.patch_costs = patch_costs
+    old.patch_scores = patch_scores
 
     def swap():
         assert in_frame.wait(10)
@@ -218,6 +218,27 @@ def test_a_model_with_ride_units_serves_its_cost_as_a_ride(tmp_path):
         with pytest.raises(ContractError, match="ride_units"):
             load(build.brightness_model(tmp_path / "bad.onnx", size=8, meta={
                 "rca.ride_units": bad if isinstance(bad, str) else json.dumps(bad)}))
+
+
+def test_a_model_with_confidence_gives_the_costmap_a_confidence_layer(tmp_path):
+    """The ``confidence`` output goes per patch into ``ImageCost`` and through the same
+    projection into the costmap (NaN where unseen, as the cost); a model without it gives
+    none; a confidence outside [0, 1] or not N x 1 is refused."""
+    s = TerrainSettings(models={"rca": build.brightness_model(tmp_path / "c.onnx",
+                                                              confidence=1.0)})
+    core = TerrainCore(s, CAM, make_backend("rca", s))
+    image_cost, costmap = core.on_image(frame(lanes_frame("asphalt", "concrete")))
+    conf = image_cost.confidence
+    assert conf is not None and conf.shape == image_cost.cost.shape
+    assert np.all((conf > 0) & (conf < 1)) and np.ptp(conf) > 0.01     # it reads the patches
+    np.testing.assert_array_equal(np.isnan(costmap.confidence), np.isnan(costmap.cost))
+    np.testing.assert_allclose(costmap.confidence, core.projection.costmap(conf))
+    plain = TerrainSettings(models={"rca": build.brightness_model(tmp_path / "p.onnx")})
+    image_cost, costmap = TerrainCore(plain, CAM, make_backend("rca", plain)).on_image(
+        frame(lanes_frame("asphalt", "concrete")))
+    assert image_cost.confidence is None and costmap.confidence is None
+    with pytest.raises(ContractError, match="'confidence' of the test run is outside"):
+        load(build.brightness_model(tmp_path / "over.onnx", confidence=3.0))
 
 
 def test_contract_violations_are_refused(models, tmp_path):
