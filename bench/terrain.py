@@ -39,9 +39,9 @@ from shared.config import load_config
 class PerPatchBackend(ModelBackend):
     """The naive baseline: one onnxruntime call per patch."""
 
-    def patch_costs(self, image, grid):
+    def patch_scores(self, image, grid):
         batch = self.patches(image, grid)
-        return np.concatenate([self.model.run(batch[i:i + 1]) for i in range(len(batch))])
+        return np.concatenate([self.model.run(batch[i:i + 1]) for i in range(len(batch))]), None
 
 
 def measure(core: TerrainCore, frames: list[m.Image], pubs) -> np.ndarray:
@@ -59,6 +59,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--baseline-model", metavar="FILE", help="also time this rca model "
+                        "beside the shipped one, in the same run (say, the one before a change)")
     args = parser.parse_args()
     cfg = load_config(env={})
     cfg.zenoh.mode, cfg.zenoh.connect = "peer", []
@@ -92,6 +94,20 @@ def main() -> int:
                               f"{np.percentile(t, 99):5.2f} ms   (decoded at 1/{scale}{what}"
                               f"{', the pipeline before' if full else ''})")
         print("  targets (shipped RCA model): p50 <= 6 ms raw, <= 8 ms JPEG")
+        if args.baseline_model:
+            p50 = {}
+            for label, path in (("shipped", shipped.models["rca"]),
+                                ("baseline", args.baseline_model), ("shipped again",
+                                                                     shipped.models["rca"])):
+                cfgd = shipped.model_copy(update={"models": {"rca": path}})
+                core = TerrainCore(cfgd, camera, make_backend("rca", cfgd))
+                measure(core, raw[:10], pubs)
+                t = measure(core, jpeg, pubs)
+                p50[label] = np.percentile(t, 50)
+                print(f"  {label:<13} {path} jpeg p50 {p50[label]:5.2f} ms p99 "
+                      f"{np.percentile(t, 99):5.2f} ms")
+            print(f"  shipped / baseline (p50, both shipped runs): "
+                  f"{(p50['shipped'] + p50['shipped again']) / 2 / p50['baseline']:.2f}")
         print(f"  stand-in CNN, {Path(model).stat().st_size} bytes (64x64 input):")
         batched = make_backend("rca", s)
         core = TerrainCore(s, camera, batched)
