@@ -46,6 +46,11 @@ class PlannerSettings(Section):
     dir_weight: float = Field(default=1.0, ge=0, description="toward the goal, per rad")
     unknown_cost: float = Field(default=0.4, ge=0, le=1, description=(
         "cost of a cell never seen, for the local paths (0.8 m/s²: 'fairly uncomfortable')"))
+    min_confidence: float = Field(default=0.5, ge=0, le=1, description=(
+        "a costmap cell less familiar than this (its confidence layer: 0.5 is less familiar "
+        "than 95 % of the model's held-out training patches) is ground whose cost is not "
+        "known: it costs at least unknown_cost, for the paths, the speed law and the route "
+        "alike; 0: the confidence is not used"))
     obstacle_height: float = Field(default=0.15, gt=0, description="m above the ground")
     max_step: float = Field(default=0.05, gt=0, description="m: a step the chair cannot climb")
     memory_size: float = Field(default=16.0, gt=2, description="m, square, around the chair")

@@ -155,7 +155,7 @@ class PlannerCore:
         self._next_route: int | None = None
         self._last_end: tuple[float, float] | None = None   # odom end of last cycle's path
         self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0,
-                         "stalled_cycles": 0, "routes": 0, "no_route": 0}
+                         "stalled_cycles": 0, "routes": 0, "no_route": 0, "unfamiliar_cells": 0}
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -203,10 +203,15 @@ class PlannerCore:
         return found.position.x, found.position.y, geometry.yaw_of(found.orientation.as_array())
 
     def on_costmap(self, cm: m.Costmap) -> list[m.Message]:
+        """Fuse a costmap into the memories.  Where it carries a confidence layer, ground
+        less familiar than ``min_confidence`` is ground whose cost is not known: it costs
+        at least ``unknown_cost``, for the paths, the speed law and the route alike."""
         cost = np.asarray(cm.cost, np.float32)
         known = np.isfinite(cost)
+        conf = None if cm.confidence is None else np.asarray(cm.confidence, np.float32)
         if np.any((cost[known] < 0) | (cost[known] > 1)) or cm.header.frame_id not in (
-                "base_link", ""):
+                "base_link", "") or (conf is not None and np.any(
+                    (conf[known] < 0) | (conf[known] > 1) | np.isnan(conf[known]))):
             self.counters["costmaps_refused"] += 1
             return []
         pose = self._pose_at(cm.header.stamp)
@@ -217,6 +222,10 @@ class PlannerCore:
         by = cm.origin_y + (rows + 0.5) * cm.resolution
         wx, wy = _to_odom(pose, bx, by)
         values = cost[rows, cols]
+        if conf is not None:
+            unfamiliar = conf[rows, cols] < self.s.min_confidence
+            values = np.where(unfamiliar, np.maximum(values, self.s.unknown_cost), values)
+            self.counters["unfamiliar_cells"] += int(unfamiliar.sum())
         self._recentre(pose[0], pose[1])
         old = self.cost.read(wx, wy, cm.header.stamp, int(self.s.decay_time * 1e9))
         a = self.s.cost_smoothing

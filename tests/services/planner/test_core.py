@@ -20,8 +20,8 @@ GY = -4 + (np.arange(80) + 0.5) * 0.1
 
 class World:
     def __init__(self, cost=lambda x, y: np.full(x.shape, 0.1), height=None,
-                 core: PlannerCore | None = None):
-        self.cost, self.height = cost, height
+                 core: PlannerCore | None = None, confidence=None):
+        self.cost, self.height, self.confidence = cost, height, confidence
         self.core = core or PlannerCore()
         self.x = self.y = self.yaw = 0.0
         self.v = self.w = 0.0
@@ -42,8 +42,13 @@ class World:
         bx, by = np.meshgrid(GX, GY)
         cost = self.cost(*self._to_world(bx, by)).astype(np.float32)
         cost[:, :10] = np.nan                          # the camera does not see under the chair
+        conf = None
+        if self.confidence is not None:
+            conf = self.confidence(*self._to_world(bx, by)).astype(np.float32)
+            conf[:, :10] = np.nan
         return m.Costmap(header=m.Header(stamp=self.t, frame_id="base_link"), resolution=0.1,
-                         origin_x=0.0, origin_y=-4.0, cost=cost, backend="test")
+                         origin_x=0.0, origin_y=-4.0, cost=cost, backend="test",
+                         confidence=conf)
 
     def step(self, seconds: float) -> World:
         for _ in range(int(seconds * 200)):
@@ -200,6 +205,41 @@ def test_the_speed_law_holds_the_expected_ride_to_its_target():
     for cost in (0.3, 0.6):
         felt = cost * RIDE_FULL_SCALE * (speed(cost) / s.ride_speed) ** s.speed_exponent
         assert felt == pytest.approx(s.ride_target, rel=0.02)
+
+
+def test_unfamiliar_ground_is_driven_as_ground_of_unknown_cost():
+    """Smooth-looking ground (0.1) the model does not know (confidence 0.2): the speed law
+    reads it as unknown_cost; familiar ground of the same cost gets full speed."""
+    s = PlannerSettings()
+
+    def speed(confidence):
+        w = World(confidence=lambda x, y: np.full(x.shape, confidence))
+        w.goal(60.0, 0.0)
+        return w.step(16).v
+    assert speed(0.9) == pytest.approx(s.max_speed, abs=1e-3)
+    felt = s.unknown_cost * RIDE_FULL_SCALE * (speed(0.2) / s.ride_speed) ** s.speed_exponent
+    assert felt == pytest.approx(s.ride_target, rel=0.02)
+
+
+def test_the_route_goes_round_a_short_band_of_unfamiliar_ground():
+    """A 2 m band of ground the model does not know lies across the way, with familiar
+    ground of the same predicted cost round it: it goes round; with the confidence not
+    used (min_confidence 0) it drives straight through."""
+    def band(x, y):
+        return np.where((x > 3) & (x < 5) & (np.abs(y) < 1.0), 0.2, 0.95)
+
+    def widest(min_confidence):
+        w = World(confidence=band, core=PlannerCore(PlannerSettings(
+            min_confidence=min_confidence)))
+        w.goal(10.0, 0.0)
+        lateral = []
+        while w.x < 8.0 and w.t < 60e9:
+            w.step(0.2)
+            if 3.0 < w.x < 5.0:
+                lateral.append(abs(w.y))
+        return min(lateral)
+    assert widest(0.5) > 0.9          # every point in the band at its edge or beyond
+    assert widest(0.0) < 0.3
 
 
 def test_memory_keeps_a_patch_out_of_view_and_lets_it_decay():
