@@ -17,8 +17,8 @@ import numpy as np
 
 from bench import pin_one_core
 from services.estimator.core import EstimatorCore
-from services.estimator.synthetic import Ride
 from shared import messages as m
+from tests.fixtures.ride import Ride
 
 
 def main() -> int:

@@ -25,7 +25,6 @@ import numpy as np
 
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
-from services.terrain import onnx_builder
 from services.terrain.backends import make_backend
 from services.terrain.backends.model import ModelBackend
 from services.terrain.config import TerrainSettings
@@ -34,6 +33,7 @@ from shared import messages as m
 from shared.bus import Bus
 from shared.camera import PinholeCamera
 from shared.config import load_config
+from tests.fixtures import onnx_models as onnx_builder
 
 
 class PerPatchBackend(ModelBackend):

@@ -17,13 +17,13 @@ import numpy as np
 
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
-from services.terrain import onnx_builder
 from services.terrain.backends import make_backend
 from services.terrain.config import TerrainSettings
 from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import load_config
+from tests.fixtures import onnx_models as onnx_builder
 
 
 def colour(cost: np.ndarray) -> np.ndarray:

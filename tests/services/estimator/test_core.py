@@ -7,12 +7,12 @@ import pytest
 
 from services.estimator.config import EstimatorSettings
 from services.estimator.core import EstimatorCore
-from services.estimator.synthetic import Ride
 from shared import geometry
 from shared import messages as m
 from shared.codec import encode
 from shared.config import ConfigError, load_config
 from shared.spectra import frequencies, windows_from_states
+from tests.fixtures.ride import Ride
 
 
 def run(core: EstimatorCore, messages) -> list[m.Message]:

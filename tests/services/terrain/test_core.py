@@ -10,7 +10,6 @@ import pytest
 
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
-from services.terrain import onnx_builder as build
 from services.terrain.backends import make_backend
 from services.terrain.backends.geometric import GeometricBackend
 from services.terrain.config import TerrainSettings
@@ -20,6 +19,7 @@ from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.comfort import RIDE_FULL_SCALE
 from shared.config import load_config
+from tests.fixtures import onnx_models as build
 
 CFG = load_config(env={})
 CAM = PinholeCamera.from_settings(CFG.camera)
