@@ -2,7 +2,7 @@
 # zenohd is the router: TLS with client certificates required, and the access rules of the
 # key table (config/zenoh/router-secure.json5, generated: `rca certs router-config`).
 # Every rca service is a Zenoh client of it, from the one image, with its own certificate.
-# Once, before the first start:  rca certs init certs/
+# Once, before the first start:  rca certs init certs/   (with --sim for the sim profile)
 #   (without rca installed: docker run --rm -v "$PWD/certs:/out" rca-nav certs init /out)
 # Add the simulator (no vehicle) with `docker compose --profile sim up`, the live
 # Foxglove view with `--profile view` (published on the chair's 127.0.0.1:8765 only: reach it

@@ -46,12 +46,20 @@ def common_name(identity: str) -> str:
 
 # --- certificates ---------------------------------------------------------------------------
 
-def init_certs(directory: str | Path, hosts: tuple[str, ...] = (), force: bool = False) -> list[Path]:
+#: the identity only a simulation stack has: it may publish every sensor and answer the
+#: base's estop, so a vehicle's certificates leave it out (``rca certs init --sim``)
+SIM_IDENTITY = "sim"
+
+
+def init_certs(directory: str | Path, hosts: tuple[str, ...] = (), force: bool = False,
+               sim: bool = False) -> list[Path]:
     """A CA and one certificate per identity in ``directory``; returns the files written.
 
     Keys are ECDSA P-256, written 0600; ``ca.key`` signs new certificates and belongs
-    off the vehicle.  An existing CA is refused unless ``force``:
-    replacing it would lock out every vehicle and tool that has the old one.
+    off the vehicle.  The simulator's identity only with ``sim`` (a simulation stack): on
+    a vehicle no ``sim`` certificate exists, so only the drivers publish the sensors and
+    answer the base's estop.  An existing CA is refused unless ``force``: replacing it
+    would lock out every vehicle and tool that has the old one.
     """
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
@@ -94,6 +102,8 @@ def init_certs(directory: str | Path, hosts: tuple[str, ...] = (), force: bool =
     write_key(written[1], ca_key)
     router_names = list(dict.fromkeys((*ROUTER_HOSTS, *hosts)))
     for identity in IDENTITIES:
+        if identity == SIM_IDENTITY and not sim:
+            continue
         key = ec.generate_private_key(ec.SECP256R1())
         alt: list[x509.GeneralName] = [x509.DNSName(common_name(identity))]
         if identity == "router":
@@ -126,7 +136,10 @@ def identity_files(directory: str | Path, identity: str) -> tuple[Path, Path, Pa
     files = (d / "ca.pem", d / f"{identity}.pem", d / f"{identity}.key")
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
-        raise SecurityError(f"missing {', '.join(missing)} (create them with `rca certs init {d}`)")
+        how = f"rca certs init {d} --sim" if identity == SIM_IDENTITY else f"rca certs init {d}"
+        raise SecurityError(f"missing {', '.join(missing)} (create them with `{how}`"
+                            + ("; a simulation stack's certificates only" if identity ==
+                               SIM_IDENTITY else "") + ")")
     return files
 
 

@@ -2,6 +2,7 @@
 ``rca certs router-config DIR``: the zenohd config (TLS, mTLS, access rules) for them.
 
     rca certs init certs/                       # ca.pem, router.pem/.key, planner.pem/.key, ...
+    rca certs init certs/ --sim                 # ...and sim.pem/.key, for a simulation stack
     rca certs router-config certs/ --out certs/router.json5
     zenohd -c certs/router.json5                # or: rca router --certs certs/
 """
@@ -13,7 +14,13 @@ import sys
 from pathlib import Path
 
 from shared.keys import IDENTITIES
-from shared.security import SECURE_ROUTER, SecurityError, init_certs, router_config_text
+from shared.security import (
+    SECURE_ROUTER,
+    SIM_IDENTITY,
+    SecurityError,
+    init_certs,
+    router_config_text,
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -23,6 +30,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     init.add_argument("--host", action="append", default=[],
                       help="another name or address the router is reached at, repeatable")
     init.add_argument("--force", action="store_true", help="replace an existing CA")
+    init.add_argument("--sim", action="store_true", help="also the simulator's identity, for a "
+                      "simulation stack (never on a vehicle: it may publish every sensor and "
+                      "confirm the base's estop)")
     rc = sub.add_parser("router-config", help="print or write the router's zenohd config")
     rc.add_argument("dir", help="the certificate directory as the router sees it")
     rc.add_argument("--listen", action="append", help=f"endpoint (default {SECURE_ROUTER})")
@@ -34,9 +44,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         if args.op == "init":
-            files = init_certs(args.dir, tuple(args.host), force=args.force)
+            files = init_certs(args.dir, tuple(args.host), force=args.force, sim=args.sim)
+            names = [i for i in IDENTITIES if args.sim or i != SIM_IDENTITY]
             print(f"rca certs: wrote {len(files)} files into {args.dir}: ca.pem and "
-                  f"NAME.pem + NAME.key for {', '.join(IDENTITIES)}")
+                  f"NAME.pem + NAME.key for {', '.join(names)}")
             print(f"rca certs: {Path(args.dir) / 'ca.key'} signs certificates: keep it off the "
                   f"vehicle; give each machine only the identities it runs")
             return 0

@@ -305,9 +305,12 @@ def run(args: argparse.Namespace) -> int:
         if args.secure and args.ros2 is not None:
             raise ValueError("--ros2 runs on the development bus only: the secure bus's "
                              "access rules do not cover ROS 2's keys yet")
-        if args.secure:
+        if args.secure:     # every identity this run uses, before anything starts
+            from shared.manifest import services
             from shared.security import identity_files
-            for who in ("router", "user", "operator"):
+            started = [s.certificate for s in services() if s.certificate and s.launch
+                       and s.launch(args) is not None]
+            for who in dict.fromkeys(["router", "user", "operator", *started]):
                 identity_files(args.secure, who)
         endpoint = SECURE_ROUTER if args.secure else DEFAULT_ROUTER
         if args.router is None and listening(endpoint):

@@ -111,7 +111,7 @@ def test_strangers_on_the_secure_stack_cannot_drive_stop_or_forge(tmp_path, figu
     the user's estop and goal count; a viewer (a valid certificate of the wrong identity)
     is ignored, and a client without one cannot connect at all."""
     certs = tmp_path / "certs"
-    security.init_certs(certs)
+    security.init_certs(certs, sim=True)
     endpoint = f"tls/127.0.0.1:{free_port()}"
     with Up(tmp_path, endpoint, "--backend", "geometric", scene=SCENE,
             certs=str(certs)) as up:

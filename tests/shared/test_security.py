@@ -31,7 +31,7 @@ def secure_config(certs: Path, endpoint: str, mode: str = "client"):
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("certs")
-    security.init_certs(d)
+    security.init_certs(d, sim=True)
     return d
 
 
@@ -206,3 +206,14 @@ def test_keys_are_created_private_whatever_the_umask(tmp_path, monkeypatch):
     keys = [p for p in written if p.suffix == ".key"]
     assert len(keys) > 3 and all(p.stat().st_mode & 0o777 == 0o600 for p in keys)
     assert not readable, readable
+
+
+def test_a_vehicles_certificates_have_no_simulator_and_say_how_to_get_one(tmp_path):
+    """Without --sim no sim certificate exists, so on a vehicle only the drivers can publish
+    the sensors or confirm the base's estop; asking for it says how to make one."""
+    written = {p.name for p in security.init_certs(tmp_path / "v")}
+    assert "sim.pem" not in written and "sim.key" not in written
+    assert {"drivers.pem", "drivers.key", "user.pem", "planner.key"} <= written
+    with pytest.raises(security.SecurityError, match=r"rca certs init .* --sim"):
+        security.identity_files(tmp_path / "v", "sim")
+    assert "sim.pem" in {p.name for p in security.init_certs(tmp_path / "s", sim=True)}

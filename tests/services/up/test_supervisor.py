@@ -130,3 +130,11 @@ def test_stats_count_under_their_key_and_a_bad_stamp_cannot_move_the_clock():
     assert mon.stats["planner"].keys["cmd_vel"].rate_hz == 20.0
     assert mon.now == 10_000_000_000
     assert mon.health("planner", alive) == "up"
+
+
+def test_rca_up_secure_checks_every_identity_it_will_start_before_starting(tmp_path, capsys):
+    from services.cli import main
+    from shared import security
+    security.init_certs(tmp_path / "vehicle")                   # no sim certificate
+    assert main(["up", "--secure", str(tmp_path / "vehicle"), "--duration", "1"]) == 2
+    assert "sim.pem" in capsys.readouterr().err
