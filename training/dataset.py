@@ -286,12 +286,13 @@ def _build_one(path: str, s: DatasetSettings) -> tuple[SessionInfo, Built]:
 
 
 def build(paths: list[str], out_dir: str | Path, s: DatasetSettings | None = None,
-          progress: bool = True, jobs: int = 1) -> Dataset:
+          progress: bool = True, jobs: int = 1, cluster: str | None = None) -> Dataset:
     """Build the dataset of ``paths`` into ``out_dir`` (written only when every session
     loads and the result is not empty: a failure leaves nothing behind).
 
-    ``jobs > 1`` builds that many sessions at once, one per process; the sessions are
-    put together in the order given, so the bytes are the serial build's."""
+    ``jobs > 1`` builds that many sessions at once, one per process, or ``cluster`` (a
+    Dask scheduler's address, or "local": ``training/cluster.py``) one per worker; the
+    sessions are put together in the order given, so the bytes are the serial build's."""
     from tqdm import tqdm
 
     s = s or DatasetSettings()
@@ -300,12 +301,11 @@ def build(paths: list[str], out_dir: str | Path, s: DatasetSettings | None = Non
     names = [Path(p).stem for p in paths]
     if len(set(names)) != len(names):
         raise DatasetError(f"two sessions have the same file name: {names}")
-    if jobs > 1 and len(paths) > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+    if cluster or (jobs > 1 and len(paths) > 1):
+        from training.cluster import executor
 
-        with ProcessPoolExecutor(min(jobs, len(paths)),
-                                 mp_context=multiprocessing.get_context("spawn")) as pool, \
+        with executor(cluster, min(jobs, len(paths)), [str(p) for p in paths],
+                      spawn=True) as pool, \
                 tqdm(total=len(paths), desc="dataset", unit="session",
                      disable=not progress) as bar:
             futures = [pool.submit(_build_one, str(p), s) for p in paths]

@@ -1,5 +1,6 @@
 """``rca train all --profile quick`` on a short recorded session, and what it refuses."""
 
+import importlib.util
 import json
 import math
 from pathlib import Path
@@ -158,9 +159,15 @@ def test_a_parallel_dataset_build_has_the_serial_bytes(session, tmp_path):
                  "--profile", "quick"]) == 0
     assert main(["dataset", "build", *paths, "-o", str(tmp_path / "parallel"),
                  "--profile", "quick", "--jobs", "2"]) == 0
+    built = ["parallel"]
+    if importlib.util.find_spec("distributed"):     # the cluster extra: one session a worker
+        assert main(["dataset", "build", *paths, "-o", str(tmp_path / "cluster"),
+                     "--profile", "quick", "--jobs", "2", "--cluster", "local"]) == 0
+        built.append("cluster")
     for name in ("patches.npy", "spectra.npy", "samples.csv", "dataset.json"):
-        assert (tmp_path / "serial" / name).read_bytes() == \
-            (tmp_path / "parallel" / name).read_bytes(), name
+        for other in built:
+            assert (tmp_path / "serial" / name).read_bytes() == \
+                (tmp_path / other / name).read_bytes(), (other, name)
 
 
 def test_two_processes_with_ddp_train_what_one_process_does(trained, tmp_path):

@@ -13,12 +13,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, help="dataset folder")
     p.add_argument("--profile", default="paper", help="settings profile: paper or quick")
     p.add_argument("--jobs", type=int, default=1,
-                   help="sessions built at once, one process each (the same bytes as serial)")
+                   help="sessions built at once, one process each (the same bytes as serial); "
+                   "with --cluster local, the local cluster's workers")
+    p.add_argument("--cluster", metavar="ADDRESS", help="build the sessions on a Dask cluster: "
+                   "its scheduler (tcp://HOST:8786), or 'local' (pip install '.[cluster]')")
     p = sub.add_parser("info", help="what a dataset holds")
     p.add_argument("dataset")
 
 
 def run(args: argparse.Namespace) -> int:
+    from training.cluster import ClusterError
     from training.dataset import build, load
     from training.sessions import DatasetError
     from training.settings import profile
@@ -27,10 +31,11 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "build":
             if args.jobs < 1:
                 raise ValueError("--jobs must be at least 1")
-            ds = build(args.sessions, args.out, profile(args.profile).dataset, jobs=args.jobs)
+            ds = build(args.sessions, args.out, profile(args.profile).dataset, jobs=args.jobs,
+                       cluster=args.cluster)
         else:
             ds = load(args.dataset)
-    except (DatasetError, ValueError) as exc:
+    except (DatasetError, ValueError, ClusterError) as exc:
         print(f"rca dataset: {exc}", file=sys.stderr)
         return 2
     info = ds.info

@@ -13,8 +13,10 @@ import argparse
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
+
+from training.cluster import RETRIES, ClusterError, executor
 
 QUICK_SCENE = "scene2_tactile"
 DEFAULT_CONFIG = "config/wheelchair.toml"
@@ -49,7 +51,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="terrain backends to compare (default: every registered one)")
     parser.add_argument("--runs", type=int, default=5, help="runs (seeds) per scene and backend")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                        help="runs in parallel, one process each (default: the cores)")
+                        help="runs in parallel, one process each (default: the cores); with "
+                        "--cluster local, the local cluster's workers")
+    parser.add_argument("--cluster", metavar="ADDRESS", help="run on a Dask distributed "
+                        "cluster: its scheduler (tcp://HOST:8786), or 'local' for one on this "
+                        "machine (pip install '.[cluster]'; README: Past one machine)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first run")
     parser.add_argument("--config", default=None,
                         help=f"vehicle config every core is built from (default: "
@@ -162,6 +168,36 @@ def _video_names(tasks: list, folder: Path, seed: int) -> dict:
     return {task: folder / f"video_{int(k):03d}.mp4" for task, k in zip(tasks, order)}
 
 
+def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs) -> list | None:
+    """Every task on the pool or the cluster, a line each as it ends; None when one failed
+    (it is named on stderr and the rest is cancelled)."""
+    from training import evaluation as ev
+
+    results = []
+    with executor(args.cluster, max(1, min(args.jobs, len(tasks))), needs) as pool:
+        futures = {pool.submit(_one_run, args.transport, scenes[name], sources[name], backend,
+                               seed, cfg, args.limit,
+                               record / f"{name}_{backend}_{seed}.mcap" if record else None,
+                               videos.get((name, seed, backend))):
+                   (name, seed, backend) for name, seed, backend in tasks}
+        for future in as_completed(futures):
+            name, seed, backend = futures[future]
+            try:
+                r, wall = future.result()
+            except Exception as exc:      # a model the terrain service refuses, a lost worker
+                print(f"rca eval: {name} seed {seed} {backend}: {type(exc).__name__}: {exc}"
+                      + (f" (after {RETRIES} retry)" if args.cluster else ""), file=sys.stderr)
+                for f in futures:
+                    f.cancel()
+                return None
+            results.append(r)
+            pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in ev.AXES)
+            print(f"{name:<24} {backend:<9} seed {seed}  "
+                  f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
+                  f"({wall:.0f} s)", flush=True)
+    return results
+
+
 def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, models) -> int:
     """Every scene x run x backend, one line each, then the report."""
     from training import evaluation as ev
@@ -176,27 +212,18 @@ def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, model
              for seed in range(args.seed, args.seed + runs) for backend in backends]
     videos = _video_names(tasks, Path(args.out) / "videos", args.seed) if args.videos else {}
     t0 = time.monotonic()
-    results = []
-    with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(tasks)))) as pool:
-        futures = {pool.submit(_one_run, args.transport, scenes[name], sources[name], backend,
-                               seed, cfg, args.limit,
-                               record / f"{name}_{backend}_{seed}.mcap" if record else None,
-                               videos.get((name, seed, backend))):
-                   (name, seed, backend) for name, seed, backend in tasks}
-        for future in as_completed(futures):
-            name, seed, backend = futures[future]
-            try:
-                r, wall = future.result()
-            except Exception as exc:      # a model the terrain service refuses
-                print(f"rca eval: {name} {backend}: {exc}", file=sys.stderr)
-                for f in futures:
-                    f.cancel()
-                return 1
-            results.append(r)
-            pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in ev.AXES)
-            print(f"{name:<24} {backend:<9} seed {seed}  "
-                  f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
-                  f"({wall:.0f} s)", flush=True)
+    if args.cluster and args.transport != "lockstep":
+        print("rca eval: --cluster runs the lockstep transport only", file=sys.stderr)
+        return 2
+    needs = [str(p) for p in models.values()] + ([cfg.source] if Path(cfg.source).is_file()
+                                                   else [])
+    try:
+        results = _run_all(args, tasks, scenes, sources, cfg, record, videos, needs)
+    except ClusterError as exc:
+        print(f"rca eval: {exc}", file=sys.stderr)
+        return 2
+    if results is None:
+        return 1
     order = {task: i for i, task in enumerate(tasks)}
     results.sort(key=lambda r: order[(r.scene, r.seed, r.backend)])
     settings = {"scenes": list(scenes), "backends": backends, "runs": runs,

@@ -1,0 +1,41 @@
+"""``--cluster``: the evaluation and the dataset build on a Dask distributed cluster give
+what the process pool gives, and a worker without the files is named."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from services.cli import main
+
+pytestmark = pytest.mark.integration   # a local cluster's worker processes
+pytest.importorskip("distributed")
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_eval_on_a_local_cluster_gives_the_pools_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    common = ["eval", "--quick", "--backends", "geometric", "roughness", "--limit", "12",
+              "--jobs", "2"]
+    assert main([*common, "--out", str(tmp_path / "pool")]) == 0
+    assert main([*common, "--cluster", "local", "--out", str(tmp_path / "cluster")]) == 0
+    pool, cluster = ((tmp_path / d / "runs.csv").read_text() for d in ("pool", "cluster"))
+    assert pool == cluster and pool.count("\n") == 3            # a header and two runs
+    assert (tmp_path / "pool" / "report.md").read_text() == \
+        (tmp_path / "cluster" / "report.md").read_text()
+
+
+def test_a_worker_without_the_files_is_named_before_any_work(tmp_path, monkeypatch):
+    from distributed import Client, LocalCluster
+
+    from training.cluster import ClusterError, check_workers
+
+    monkeypatch.chdir(ROOT)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        assert check_workers(client, ["models/rca.onnx"]) == 1
+        client.run(os.chdir, str(tmp_path))           # a worker elsewhere: no checkout there
+        with pytest.raises(ClusterError, match=r"tcp://.* lacks models/rca\.onnx"):
+            check_workers(client, ["models/rca.onnx", "config/wheelchair.toml"])
