@@ -33,7 +33,7 @@ SECURE_ROUTER = "tls/127.0.0.1:7448"
 ROUTER_HOSTS = ("localhost", "127.0.0.1", "zenohd")
 ANY_VEHICLE = "rca/*"
 
-CA_DAYS, CERT_DAYS = 3650, 825
+CA_DAYS, CERT_DAYS = 1825, 365      # the CA 5 years, each identity 1 year
 
 
 class SecurityError(ValueError):
@@ -145,11 +145,26 @@ def identity_files(directory: str | Path, identity: str) -> tuple[Path, Path, Pa
 
 # --- zenoh configuration --------------------------------------------------------------------
 
+def certificate_status(directory: str | Path) -> list[tuple[str, datetime.datetime, int]]:
+    """(name, not valid after, whole days left) of every certificate in ``directory``,
+    soonest first."""
+    from cryptography import x509
+
+    now = datetime.datetime.now(datetime.UTC)
+    out = []
+    for pem in sorted(Path(directory).glob("*.pem")):
+        cert = x509.load_pem_x509_certificate(pem.read_bytes())
+        end = cert.not_valid_after_utc
+        out.append((pem.stem, end, (end - now).days))
+    return sorted(out, key=lambda row: row[1])
+
+
 def client_tls(directory: str | Path, identity: str) -> dict[str, Any]:
     """``transport/link/tls`` for a client connecting as ``identity``."""
     ca, cert, key = identity_files(directory, identity)
     return {"root_ca_certificate": str(ca), "connect_certificate": str(cert),
-            "connect_private_key": str(key), "enable_mtls": True}
+            "connect_private_key": str(key), "enable_mtls": True,
+            "close_link_on_expiration": True}
 
 
 def router_tls(directory: str | Path, check: bool = True) -> dict[str, Any]:
@@ -159,7 +174,8 @@ def router_tls(directory: str | Path, check: bool = True) -> dict[str, Any]:
     ca, cert, key = identity_files(d, "router") if check else \
         (d / "ca.pem", d / "router.pem", d / "router.key")
     return {"root_ca_certificate": str(ca), "listen_certificate": str(cert),
-            "listen_private_key": str(key), "enable_mtls": True}
+            "listen_private_key": str(key), "enable_mtls": True,
+            "close_link_on_expiration": True}     # an expired certificate loses its link
 
 
 def _keys(names) -> list[str]:

@@ -217,3 +217,16 @@ def test_a_vehicles_certificates_have_no_simulator_and_say_how_to_get_one(tmp_pa
     with pytest.raises(security.SecurityError, match=r"rca certs init .* --sim"):
         security.identity_files(tmp_path / "v", "sim")
     assert "sim.pem" in {p.name for p in security.init_certs(tmp_path / "s", sim=True)}
+
+
+def test_certificates_expire_and_an_expired_one_loses_its_link(certs, capsys):
+    """Each identity 1 year, the CA 5; both TLS sides close a link whose certificate expires;
+    ``rca certs status`` lists the expiry dates, soonest first."""
+    from services.cli import main
+    rows = {name: days for name, _, days in security.certificate_status(certs)}
+    assert 363 <= rows["planner"] <= 365 and 1823 <= rows["ca"] <= 1825
+    assert security.client_tls(certs, "user")["close_link_on_expiration"] is True
+    assert security.router_tls(certs)["close_link_on_expiration"] is True
+    assert main(["certs", "status", str(certs)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1].startswith("ca ") and len(lines) == len(rows)
