@@ -80,6 +80,12 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
     conf.insert_json5("listen/endpoints", json.dumps(z.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(z.shared_memory))
+    # nobody reassembles a message larger than the key table allows; a router forwards
+    # nothing large on the small keys (docs/reliability.md)
+    conf.insert_json5("transport/link/rx/max_message_size",
+                      json.dumps(security.largest_message(cfg.limits)))
+    if mode == "router":
+        conf.insert_json5("low_pass_filter", json.dumps(security.low_pass_filter(cfg.limits)))
     if z.certs:
         if mode == "router":
             conf.insert_json5("transport/link/tls", json.dumps(security.router_tls(z.certs)))

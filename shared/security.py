@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from shared.config import Limits
 from shared.keys import IDENTITIES, OWN, TOPICS
 
 CN_SUFFIX = ".rca"
@@ -219,14 +220,36 @@ def acl() -> dict[str, Any]:
             "subjects": subjects, "policies": policies}
 
 
+#: bytes a message may carry beyond its key's payload limit (the zenoh and msgpack framing)
+ENVELOPE_BYTES = 64 * 1024
+
+
+def largest_message(limits: Limits | None = None) -> int:
+    """The largest message the key table allows anywhere (a bulk key's), framing included:
+    zenoh's ``transport/link/rx/max_message_size``, so nobody reassembles more."""
+    return (limits or Limits()).max_bulk_bytes + ENVELOPE_BYTES
+
+
+def low_pass_filter(limits: Limits | None = None) -> list[dict[str, Any]]:
+    """zenoh's ``low_pass_filter``: every key that is not a bulk one (the estop, stats,
+    goals...) is dropped above ``max_message_bytes`` where it enters and where it leaves,
+    so the router forwards no large message on them."""
+    small = sorted({f"{ANY_VEHICLE}/{t.name.replace(OWN, '*')}" for t in TOPICS if not t.bulk})
+    return [{"id": "small keys", "flows": ["ingress", "egress"],
+             "messages": ["put", "delete", "query", "reply"], "key_exprs": small,
+             "size_limit": (limits or Limits()).max_message_bytes + ENVELOPE_BYTES}]
+
+
 def router_config(directory: str | Path, listen: list[str], check: bool = True) -> dict[str, Any]:
-    """A whole zenohd config: TLS with mTLS on ``listen``, the access rules, no scouting,
-    shared memory passed on between clients of this host."""
+    """A whole zenohd config: TLS with mTLS on ``listen``, the access rules, the message
+    limits of the key table, no scouting, shared memory passed on between clients of this
+    host."""
     return {"mode": "router", "listen": {"endpoints": listen},
             "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tls": router_tls(directory, check)},
+            "transport": {"link": {"tls": router_tls(directory, check),
+                                   "rx": {"max_message_size": largest_message()}},
                           "shared_memory": {"enabled": True}},
-            "access_control": acl()}
+            "access_control": acl(), "low_pass_filter": low_pass_filter()}
 
 
 def router_config_text(directory: str | Path, listen: list[str], check: bool = True) -> str:

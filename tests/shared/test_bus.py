@@ -402,3 +402,33 @@ def test_large_payloads_fall_back(endpoint, case, caplog):
             assert "shared memory pool: out of memory" in caplog.text
         else:
             assert not any(seen)
+
+
+def test_the_router_forwards_no_message_over_its_keys_limit(endpoint):
+    """What the router drops: a put on a small key above max_message_bytes (stats, the
+    estop...) and one on a bulk key above max_bulk_bytes; what it forwards: the messages
+    within the limits sent after them on the same keys (zenoh keeps a publisher's order
+    per key, so their arrival shows the large ones were not just late).  A message over
+    the bulk limit costs the sender its link (the router stops reassembling it and
+    drops the link); the sender's session connects again, and its small puts arrive."""
+    router_cfg = loopback_config(listen=endpoint)
+    client = loopback_config(connect=endpoint, mode="client")
+    lim = router_cfg.limits
+    with Bus(router_cfg, "router", mode="router", stats=False), \
+            Bus(client, "listener", stats=False) as listener, \
+            Bus(client, "stranger", stats=False, identity="viewer") as stranger:
+        got: dict[str, list[int]] = {"stats": [], "image": []}
+        listener.session.declare_subscriber(
+            listener.keys["stats/viewer"], lambda s: got["stats"].append(len(s.payload)))
+        listener.session.declare_subscriber(
+            listener.keys["sensors/camera/image"], lambda s: got["image"].append(len(s.payload)))
+        for key, big, small in (("stats/viewer", lim.max_message_bytes + 100_000, 1000),
+                                ("sensors/camera/image", lim.max_bulk_bytes + 200_000, 5000)):
+            pub = stranger.session.declare_publisher(stranger.keys[key])
+            assert wait_until(lambda pub=pub: pub.matching_status.matching, 5)
+            pub.put(bytes(big))
+            name = "stats" if key.startswith("stats") else "image"
+            assert wait_until(lambda name=name, small=small, pub=pub: pub.put(bytes(small))
+                              or small in got[name], 20), got
+            assert set(got[name]) == {small}
+            pub.undeclare()
