@@ -23,6 +23,8 @@ from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
 
 RETRIES = 1        # a unit that fails on the cluster is run once more, then reported
+#: the Dask settings of this stack's clusters (why: the file says)
+DASK_CONFIG = Path(__file__).resolve().parents[1] / "config" / "dask"
 
 
 class ClusterError(RuntimeError):
@@ -61,6 +63,18 @@ def check_workers(client, paths: list[str]) -> int:
     return len(found)
 
 
+def _dotted(tree: dict, prefix: str = "") -> dict:
+    """A nested config as dotted keys to its leaves (an empty mapping is a leaf), which
+    ``dask.config.set`` sets one by one instead of replacing whole sections."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict) and value:
+            out.update(_dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 @contextlib.contextmanager
 def executor(cluster: str | None, jobs: int, needs: Sequence[str] = (),
              spawn: bool = False) -> Iterator[Executor]:
@@ -79,12 +93,15 @@ def executor(cluster: str | None, jobs: int, needs: Sequence[str] = (),
     except ModuleNotFoundError:
         raise ClusterError("--cluster needs Dask distributed: pip install '.[cluster]'") \
             from None
+    import dask
+
     with contextlib.ExitStack() as stack:
         if cluster == "local":
+            stack.enter_context(dask.config.set(_dotted(
+                dask.config.collect([str(DASK_CONFIG)], env={}))))
             local = stack.enter_context(LocalCluster(
                 n_workers=max(1, jobs), threads_per_worker=1, processes=True,
-                dashboard_address=None, local_directory=os.environ.get("TMPDIR"),
-                env={"OMP_NUM_THREADS": "1"}))
+                dashboard_address=None, local_directory=os.environ.get("TMPDIR")))
             client = stack.enter_context(Client(local))
         else:
             try:
