@@ -113,5 +113,5 @@ def executor(cluster: str | None, jobs: int, needs: Sequence[str] = (),
         try:
             yield pool
         except BaseException:          # Ctrl-C or a failed unit: the cluster's work stops
-            client.cancel(list(pool._futures), force=True)
+            pool.shutdown(wait=False)   # cancels every future it handed out
             raise

@@ -49,9 +49,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="no simulator: the vehicle's drivers publish the sensor keys")
     parser.add_argument("--speed", type=float, default=1.0, help="sim real-time factor")
     parser.add_argument("--seed", type=int, default=0, help="sim seed")
-    parser.add_argument("--router", help=f"router endpoint: used if one listens there, else "
-                        f"started (default {DEFAULT_ROUTER}, with --secure {SECURE_ROUTER}, "
-                        f"started: a router already listening there is refused)")
+    parser.add_argument("--router", help=f"a router endpoint to use (a router listening there "
+                        f"is used, else one is started there); without it one is started on "
+                        f"{DEFAULT_ROUTER} ({SECURE_ROUTER} with --secure), and a router that "
+                        f"already listens there is refused")
     parser.add_argument("--secure", metavar="DIR", help="the secure bus, for a vehicle: every "
                         "link TLS with the certificates of DIR (rca certs init DIR), the router's "
                         "access rules on")
