@@ -4,23 +4,26 @@ what the process pool gives, and a worker without the files is named."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-
-from services.cli import main
 
 pytestmark = pytest.mark.integration   # a local cluster's worker processes
 pytest.importorskip("distributed")
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_eval_on_a_local_cluster_gives_the_pools_runs(tmp_path, monkeypatch):
-    monkeypatch.chdir(ROOT)
-    common = ["eval", "--quick", "--backends", "geometric", "roughness", "--limit", "12",
-              "--jobs", "2"]
-    assert main([*common, "--out", str(tmp_path / "pool")]) == 0
-    assert main([*common, "--cluster", "local", "--out", str(tmp_path / "cluster")]) == 0
+def test_eval_on_a_local_cluster_gives_the_pools_runs(tmp_path):
+    """As a user runs them, each ``rca eval`` its own process: the pool forks, and a fork
+    of this test process (threads of earlier tests in it) could hang."""
+    common = [sys.executable, "-m", "services.cli", "eval", "--quick", "--backends",
+              "geometric", "roughness", "--limit", "12", "--jobs", "2"]
+    for out, extra in (("pool", []), ("cluster", ["--cluster", "local"])):
+        done = subprocess.run([*common, *extra, "--out", str(tmp_path / out)], cwd=ROOT,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stdout + done.stderr
     pool, cluster = ((tmp_path / d / "runs.csv").read_text() for d in ("pool", "cluster"))
     assert pool == cluster and pool.count("\n") == 3            # a header and two runs
     assert (tmp_path / "pool" / "report.md").read_text() == \
