@@ -43,8 +43,10 @@ def _messages(stamp: int) -> list[tuple[str, m.Message]]:
 async def _session(port: int, publish, goals) -> dict:
     """Connect, wait for the advertised channels, subscribe to three, read a message of
     each, then publish a goal as the app would."""
-    async with websockets.connect(f"ws://127.0.0.1:{port}",
-                                  subprotocols=["foxglove.sdk.v1"]) as ws:
+    # close_timeout: the server does not always answer the close frame, and the client
+    # would wait its default 10 s for it (half the runs here took 12 s, not 2)
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                  close_timeout=1) as ws:
         channels: dict[str, dict] = {}
         info = None
         loop = asyncio.get_running_loop()
