@@ -11,7 +11,9 @@ from shared.config import Section
 class PlannerSettings(Section):
     rate_hz: float = Field(default=20.0, gt=0, description="cmd_vel rate, sensor time")
     vehicle_width: float = Field(default=0.70, gt=0, description="m")
-    margin: float = Field(default=0.10, ge=0, description="m on each side")
+    margin: float = Field(default=0.10, ge=0, description=(
+        "m on each side: the footprint keeps it from an obstacle, and each wheel's cost is "
+        "the worst within it to either side (the tyre's width and the tracking error)"))
     wheels: list[tuple[float, float]] = Field(
         default_factory=lambda: [(0.0, 0.28), (0.0, -0.28), (0.45, 0.22), (0.45, -0.22)],
         min_length=1, description=(

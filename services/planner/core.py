@@ -21,8 +21,8 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
 - **Trajectory library** (after CMU's localPlanner / path_generator): arcs of 5
   curvatures leaving at 25 headings from -90 to +90 degrees, and the route's
   next metres as one more candidate.  A path is scored on its wheels' tracks
-  (``wheels``): the worst wheel's comfort cost at each point (``unknown_cost``
-  where unknown), along the path, and the turn toward the carrot; a path whose
+  (``wheels``, ``margin`` to either side of each): the worst comfort cost under a
+  track at each point (``unknown_cost`` where unknown), along the path, and the turn toward the carrot; a path whose
   swept footprint (width + margins) crosses an obstacle is out.  The
   route is followed, and the path chosen last cycle kept, unless another path
   is better by ``switch_margin`` (no weaving between near-equal paths).  Costs
@@ -135,6 +135,9 @@ class PlannerCore:
         half = s.vehicle_width / 2 + s.margin
         self._lateral = np.arange(-half, half + 1e-9, s.resolution)
         self._wheel_xy = np.array(s.wheels, np.float64).reshape(-1, 2)
+        side = np.union1d(np.arange(-s.margin, s.margin + 1e-9, s.resolution),
+                          [-s.margin, 0.0, s.margin])   # each wheel's point, the cells beside
+        self._track_xy = np.concatenate([self._wheel_xy + [0.0, d] for d in side])
         self._half_track = float(np.abs(self._wheel_xy[:, 1]).max())
         self._footprints: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._states: list[m.VehicleState] = []
@@ -306,8 +309,8 @@ class PlannerCore:
         return self.obstacle.read(fx, fy, stamp, int(self.s.decay_time * 1e9), default=0.0) > 0.5
 
     def _track_cost(self, wx, wy, stamp: int) -> np.ndarray:
-        """The cost of paths from their wheels' odom contact points (... x points x wheels):
-        at each point the worst wheel's cell, then the mean along the path (the integral
+        """The cost of paths from their wheels' odom tracks (... x points x samples): at
+        each point the worst cell under any wheel's track, then the mean along the path (the integral
         over its length, which is the same for every path compared).  A castor on gravel is
         not averaged away by the clean ground under the rest of the chair."""
         cost = self.cost.read(wx, wy, stamp, int(self.s.decay_time * 1e9),
@@ -519,11 +522,15 @@ class PlannerCore:
         return lines[..., None, :] + nrm[..., None, :] * self._lateral[:, None]
 
     def _wheels(self, lines: np.ndarray) -> np.ndarray:
-        """Each wheel's contact point with base_link on each point of base-frame polylines,
-        heading along them (... x points x 2): ... x points x wheels x 2."""
+        """Each wheel's track on each point of base-frame polylines, base_link heading along
+        them (... x points x 2): ... x points x samples x 2, the samples each wheel's contact
+        point and the points ``margin`` to either side of it.  The tyre has a width and the
+        chair follows its path only so closely, so a wheel is not placed more exactly for
+        comfort than the footprint is for safety: a path whose wheel passes 5 cm from gravel
+        reads the gravel."""
         nrm = _normals(lines)
         tan = np.stack([nrm[..., 1], -nrm[..., 0]], axis=-1)
-        wx, wy = self._wheel_xy[:, :1], self._wheel_xy[:, 1:]
+        wx, wy = self._track_xy[:, :1], self._track_xy[:, 1:]
         return lines[..., None, :] + tan[..., None, :] * wx + nrm[..., None, :] * wy
 
     def _approach(self, x, y, yaw, stamp, dx, dy) -> np.ndarray | None:

@@ -101,6 +101,24 @@ def test_around_a_costly_patch_when_a_cheap_way_exists():
     assert not on_patch
 
 
+@pytest.mark.parametrize("margin", [0.0, 0.1])
+def test_a_wheel_keeps_its_margin_from_costly_ground(margin):
+    """Costly ground from y = 0.3 m: driving straight at y = 0, the left wheels (0.28 m
+    out, at the default chair's contact points) would pass 2 cm from it.  Each wheel's
+    track is read ``margin`` to either side, so the chair keeps its left wheels that far
+    from the edge; with no margin it drives the straight line, the wheels just clear.  (A
+    heading goal: no route, whose search keeps its own distance, only the local paths.)"""
+    s = PlannerSettings(margin=margin)
+    w = World(cost=lambda x, y: np.where(y > 0.3, 1.0, 0.05), core=PlannerCore(s))
+    w.goal(heading=0.0)
+    w.step(10)
+    assert w.state == "driving" and w.x > 7.0
+    left = max(y for x, y in w.trajectory if 2.0 < x < 7.0) + 0.28
+    assert left + margin <= 0.3 + 1e-6
+    if not margin:
+        assert left > 0.25                  # the straight line: it was not pushed aside
+
+
 def test_never_crosses_an_obstacle():
     wall = lambda x, y: np.where((x > 3.5) & (x < 3.8) & (y < 1.0), 0.4, 0.0)   # noqa: E731
     w = World(height=wall)
