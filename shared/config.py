@@ -126,6 +126,9 @@ class Limits(Section):
     max_stamp_offset: float = Field(default=1.0, gt=0, description=(
         "s: a stamp further ahead of its key's clock (the newest stamp accepted on that key), "
         "or behind it, is refused, unless such stamps keep coming for clock_jump_confirm"))
+    estop_release_window: float = Field(default=1.0, gt=0, description=(
+        "s: an estop release stamped further than this from the receiver's sensor clock, or "
+        "older than the engage it would release, is refused and counted (shared/estop.py)"))
     clock_jump_confirm: float = Field(default=1.0, gt=0, description=(
         "s of their own stamps that messages off the sensor clock must span, with none on it, "
         "to become the new clock (a replay or a restarted sim)"))

@@ -54,6 +54,7 @@ from shared import geometry
 from shared import messages as m
 from shared.comfort import RIDE_FULL_SCALE
 from shared.config import Limits, VehicleConfig
+from shared.estop import EStopLatch
 from shared.wiring import TIME_JUMP_NS, Input
 
 ESTOP_UNKNOWN = "estop state unknown"   # until the base answers base/estop
@@ -143,7 +144,7 @@ class PlannerCore:
         self._states: list[m.VehicleState] = []
         self.state: m.VehicleState | None = None
         self.goal: m.Goal | None = None
-        self.estop = False
+        self.estop = EStopLatch(self.limits.estop_release_window)
         self.estop_reason = "estop engaged"
         self.last_costmap: int | None = None
         self._next_cycle: int | None = None
@@ -158,7 +159,8 @@ class PlannerCore:
         self._next_route: int | None = None
         self._last_end: tuple[float, float] | None = None   # odom end of last cycle's path
         self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0,
-                         "stalled_cycles": 0, "routes": 0, "no_route": 0, "unfamiliar_cells": 0}
+                         "stalled_cycles": 0, "routes": 0, "no_route": 0, "unfamiliar_cells": 0,
+                         "estop_releases_refused": 0}
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -183,8 +185,12 @@ class PlannerCore:
 
     def on_estop(self, msg: m.EStop) -> list[m.Message]:
         """Engaged: stop at once (not at the next cycle), and say so; released: the next
-        cycle drives again."""
-        self.estop = msg.engaged
+        cycle drives again.  A release passes the base's rule (``shared/estop.py``) on the
+        state's clock: a stale or replayed one is refused and counted."""
+        now = self.state.header.stamp if self.state is not None else None
+        if not self.estop.on(msg, now):
+            self.counters["estop_releases_refused"] += 1
+            return []
         self.estop_reason = msg.reason if msg.engaged and msg.reason == ESTOP_UNKNOWN \
             else "estop engaged"
         if not msg.engaged or self.state is None:
@@ -325,6 +331,7 @@ class PlannerCore:
         self.__init__(self.s, self.limits)  # type: ignore[misc]
         self.goal, self.estop, self.estop_reason, self.counters = goal, estop, reason, counters
         self._goal_id = goal_id + 1            # a search in flight was for the old clock
+        estop.restart_clock()
         counters["time_jumps"] = counters.get("time_jumps", 0) + 1
 
     def on_state(self, st: m.VehicleState) -> list[m.Message]:
@@ -360,7 +367,7 @@ class PlannerCore:
 
     def _cycle(self, stamp: int, dt: float) -> list[m.Message]:
         s = self.s
-        if self.estop:
+        if self.estop.engaged:
             return self._stop(stamp, self.estop_reason, dt=dt)
         if self.goal is None:
             return self._stop(stamp, "no goal", "idle", dt, urgent=False)

@@ -12,8 +12,9 @@ are clipped to its speed and yaw-rate limits; a non-finite one, or one computed
 from a state older than ``max_command_age``, is refused and counted; with no
 fresh command for ``command_timeout`` of sim time it brakes at ``brake_decel``.
 The estop is latched here: engaged, the base brakes and ignores every command
-until a release; ``base/estop`` answers its state (so a restarted planner learns
-it).
+until a fresh release newer than the engage (``shared/estop.py``: a stale or replayed
+one is refused and counted); ``base/estop`` answers its state, stamped with the base's
+clock (so a restarted planner learns it, and ``rca estop`` stamps in the base's time).
 Rolling resistance limits the speed the motors' power can hold (soft grass
 and loose gravel slow it) and eats into the acceleration.  A step in the
 ground elevation (a curb) higher than ``MAX_STEP`` under any wheel blocks the
@@ -59,6 +60,7 @@ from shared import geometry
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import VehicleConfig
+from shared.estop import EStopLatch
 from shared.wiring import Input
 
 G = 9.80665
@@ -189,12 +191,12 @@ class SimCore:
         self._road = contact
         self._cmd = (0.0, 0.0)
         self._cmd_time: int | None = None
-        self.estop = m.EStop(header=m.Header(stamp=0), engaged=False)
+        self.estop = EStopLatch(cfg.limits.estop_release_window)
         self._route = list(scenario.route) * scenario.route_loops
         self._route_i = 0
         self.blocked = False
         self.counters = {"cmd_refused": 0, "cmd_stale": 0, "cmd_clipped": 0, "cmd_in_estop": 0,
-                         "cmd_timeouts": 0, "curb_contacts": 0}
+                         "cmd_timeouts": 0, "curb_contacts": 0, "estop_releases_refused": 0}
         self.trajectory: list[tuple[float, float]] = [(x, y)]
 
     # --- commands -------------------------------------------------------------------------
@@ -223,15 +225,19 @@ class SimCore:
         self._cmd_time = self.t_ns
 
     def on_estop(self, msg: m.EStop) -> None:
-        """Latch the estop: engaged, the base brakes and ignores commands until released."""
-        if msg.engaged != self.estop.engaged:
+        """Latch the estop: engaged, the base brakes and ignores commands until released
+        by a fresh release, newer than the engage (``shared/estop.py``)."""
+        was = self.estop.engaged
+        if not self.estop.on(msg, self.t_ns):
+            self.counters["estop_releases_refused"] += 1
+        elif self.estop.engaged != was:
             self._cmd = (0.0, 0.0)
             self._cmd_time = None
-        self.estop = msg
 
     def estop_state(self, _request: m.EStopQuery) -> m.EStop:
-        """``base/estop``: the latched estop, stamped in sim time."""
-        return self.estop.model_copy(update={"header": m.Header(stamp=self.t_ns)})
+        """``base/estop``: the latched estop, stamped in sim time (the base's clock, which
+        ``rca estop`` stamps its release with)."""
+        return self.estop.state.model_copy(update={"header": m.Header(stamp=self.t_ns)})
 
     def _autopilot(self) -> tuple[float, float] | None:
         """The scenario's scripted route: pure pursuit at ``route_speed``."""

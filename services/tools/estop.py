@@ -3,7 +3,9 @@
 The estop is latched at the base (the sim, or the vehicle's base driver): once
 engaged the chair stays stopped, whatever the planner or anyone else commands
 and across a planner or router restart, until a ``user`` releases it.  The
-command waits until the base confirms the new state (``base/estop``).
+command waits until the base confirms the new state (``base/estop``).  A release is
+stamped with the base's clock, from its ``base/estop`` reply: the base refuses one that
+is stale or older than the engage (``shared/estop.py``).
 """
 
 from __future__ import annotations
@@ -33,8 +35,12 @@ def run(args: argparse.Namespace) -> int:
             deadline = time.monotonic() + args.wait
             state = None
             while time.monotonic() < deadline:
-                pub.put(m.EStop(header=m.Header(stamp=time.time_ns()), engaged=engaged,
-                                reason=args.reason))
+                # stamped with the base's clock, from its last reply (an engage needs none:
+                # it is honoured whatever its stamp, so it goes out before the base answers)
+                stamp = state.header.stamp if state is not None else 0
+                if state is not None or engaged:
+                    pub.put(m.EStop(header=m.Header(stamp=stamp), engaged=engaged,
+                                    reason=args.reason))
                 try:
                     state = bus.request("base/estop", m.EStopQuery(header=m.Header(stamp=0)),
                                         timeout=0.5)

@@ -80,7 +80,7 @@ class Eyes:
         assert wait_until(lambda: self.speed() > 0.5, timeout), "the chair does not drive"
 
     def estop(self, engaged: bool, reason: str = "fault test") -> None:
-        self.estop_pub.put(m.EStop(header=m.Header(stamp=time.time_ns()), engaged=engaged,
+        self.estop_pub.put(m.EStop(header=m.Header(stamp=self.now()), engaged=engaged,
                                    reason=reason))
 
     def at_rest_after(self, stamp: int, timeout: float = 10.0) -> tuple[float, float]:

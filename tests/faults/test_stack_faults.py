@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import msgpack
@@ -71,7 +73,8 @@ def test_an_estop_after_a_junk_flood_on_goal_is_taken_at_once(stack, figures):
 
 def test_the_estop_holds_across_a_planner_kill_9_and_a_new_goal(stack, figures):
     """Promise: the estop is latched at the base; a restarted planner asks the base, starts
-    stopped, and a new goal does not move the chair until the user releases it."""
+    stopped, and neither a new goal nor a replayed or future-stamped release moves the
+    chair until the user releases it (``shared/estop.py``)."""
     up, eyes = stack
     eyes.drive()
     stamp = eyes.now()
@@ -86,16 +89,25 @@ def test_the_estop_holds_across_a_planner_kill_9_and_a_new_goal(stack, figures):
     eyes.goal.put(m.Goal(header=m.Header(stamp=eyes.now(), frame_id="odom"),
                          point=m.Point2D(x=40 - x, y=y)))
     t_goal, start = time.monotonic(), eyes.truth()
+    for bad in (stamp - 2_000_000_000, eyes.now() + 3_000_000_000):   # a replay; the future
+        eyes.estop_pub.put(m.EStop(header=m.Header(stamp=bad), engaged=False))
     wait_until(lambda: time.monotonic() - t_goal > 4.0, 5.0)      # 4 s of watching
     moved = max(np.hypot(t.pose.position.x - start.pose.position.x,
                          t.pose.position.y - start.pose.position.y)
                 for t in eyes.msgs("sim/ground_truth", t_goal))
     reasons = {s.reason for s in eyes.msgs("planner/status", t_goal)}
-    figures["estop engaged, planner kill -9, new goal"] = {
-        "moved in 4 s m": round(float(moved), 3), "planner says": sorted(reasons)}
+    refused = {name: eyes.stats(name).counters.get("estop_releases_refused")
+               for name in ("sim", "planner")}
+    figures["estop engaged, planner kill -9, new goal, stale releases"] = {
+        "moved in 4 s m": round(float(moved), 3), "planner says": sorted(reasons),
+        "releases refused": refused}
     assert moved < 0.05
     assert reasons <= {"estop engaged", "estop state unknown"}
-    eyes.estop(False)
+    assert refused == {"sim": 2, "planner": 2}
+    tool = subprocess.run([sys.executable, "-m", "services.cli", "estop", "--release",
+                           "--connect", up.endpoint], capture_output=True, text=True,
+                          timeout=30)        # the user's release, stamped with the base's clock
+    assert tool.returncode == 0 and "the base confirms" in tool.stdout, tool.stdout + tool.stderr
     assert wait_until(lambda: eyes.speed() > 0.3, 30), "released, it does not drive again"
 
 

@@ -331,3 +331,9 @@ def test_the_estop_stops_it_at_once_and_an_unknown_one_counts_as_engaged():
     w.core.on_estop(PlannerCore.INPUTS["estop"].unknown)           # what a node starts with
     w.step(1.5)
     assert w.statuses[-1].reason == "estop state unknown" and abs(w.v) < 0.01
+    w.core.on_estop(m.EStop(header=m.Header(stamp=w.t - 3_000_000_000), engaged=False))
+    w.step(0.5)                                    # a release from before the engage: refused
+    assert w.statuses[-1].state == "stopped" and w.core.counters["estop_releases_refused"] == 1
+    w.core.on_estop(m.EStop(header=m.Header(stamp=w.t), engaged=False))
+    w.step(1.0)
+    assert w.statuses[-1].state == "driving"

@@ -190,6 +190,11 @@ def test_the_estop_is_latched_at_the_base_until_released():
     drive(core, 2.0, cmd=(1.0, 0.0))                     # commands keep coming: ignored
     assert core.v == 0.0 and core.counters["cmd_in_estop"] == 400
     assert core.estop_state(m.EStopQuery(header=m.Header(stamp=0))).engaged
+    engaged_at = core.t_ns - 2_000_000_000
+    for stale in (engaged_at - 1, core.t_ns - 1_500_000_000, core.t_ns + 1_500_000_000):
+        core.on_estop(m.EStop(header=m.Header(stamp=stale), engaged=False))  # replayed, old,
+    drive(core, 1.0, cmd=(1.0, 0.0))                                         # from the future
+    assert core.v == 0.0 and core.counters["estop_releases_refused"] == 3
     core.on_estop(m.EStop(header=m.Header(stamp=core.t_ns), engaged=False))
     drive(core, 2.0, cmd=(1.0, 0.0))
     assert core.v > 0.5 and not core.estop_state(m.EStopQuery(header=m.Header(stamp=0))).engaged
