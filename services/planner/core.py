@@ -55,6 +55,7 @@ from shared import messages as m
 from shared.comfort import RIDE_FULL_SCALE
 from shared.config import Limits, VehicleConfig
 from shared.estop import EStopLatch
+from shared.ground import around
 from shared.wiring import TIME_JUMP_NS, Input
 
 ESTOP_UNKNOWN = "estop state unknown"   # until the base answers base/estop
@@ -287,11 +288,10 @@ class PlannerCore:
         ground = np.where(seen, np.fmin(ground, low.reshape(h, w)), ground)
         g.value[window][seen] = ground[seen]
         g.seen[window][seen] = stamp
-        padded = np.pad(ground, 1, constant_values=np.nan)
-        around = [padded[i:i + h, j:j + w] for i in range(3) for j in range(3)]
-        with np.errstate(invalid="ignore"):     # fmax/fmin: NaN (no ground) is left out
-            step = np.nan_to_num(np.fmax.reduce(np.abs(np.array(around) - ground)), nan=0.0)
-            tall = flat_top.reshape(h, w) - np.fmin.reduce(around) > self.s.obstacle_height
+        low_around, high_around = around(ground)
+        with np.errstate(invalid="ignore"):     # NaN (no ground): no step, nothing tall
+            step = np.nan_to_num(np.fmax(high_around - ground, ground - low_around), nan=0.0)
+            tall = flat_top.reshape(h, w) - low_around > self.s.obstacle_height
         blocked = (step > self.s.max_step) | tall
         # grown by one cell, so that a path's samples cannot slip through a thin obstacle
         grown = np.pad(blocked, 1)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +23,103 @@ class ContractError(ValueError):
     """A model that breaks the contract; the message names the rule."""
 
 
+class Head(ABC):
+    """One kind of model (``rca.kind``): which outputs it must have, and how its outputs
+    become costs.  A kind is a subclass registered with :func:`register_kind`; the contract
+    checks ``rca.kind`` against the registered ones, so a new kind is one class (in its
+    backend's file) and its test."""
+
+    #: outputs whose test-run values must lie in [0, 1]
+    bounded: tuple[str, ...] = ()
+
+    @classmethod
+    @abstractmethod
+    def check(cls, path: str, outputs: dict[str, list], meta: dict[str, str],
+              class_costs: dict[str, float] | None) -> Head:
+        """This kind's rules on the outputs (name -> shape) and metadata; raises
+        ContractError naming the broken one."""
+
+    @abstractmethod
+    def infer(self, session, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """N x 3 x S x S normalised patches -> N costs in [0, 1] and, where the kind has one,
+        N confidences in [0, 1] (None where not)."""
+
+
+KINDS: dict[str, type[Head]] = {}
+
+
+def register_kind(name: str) -> Callable[[type[Head]], type[Head]]:
+    def add(cls: type[Head]) -> type[Head]:
+        if KINDS.get(name, cls) is not cls:
+            raise ValueError(f"model kind {name!r} is registered twice")
+        KINDS[name] = cls
+        return cls
+    return add
+
+
+@register_kind("rca")
+class CostHead(Head):
+    """A cost per patch (output ``cost``, N x 1), in ride units where the model carries its
+    map (``rca.ride_units``); optional ``confidence`` (N x 1) and ``spectrum`` (N x 387)."""
+
+    bounded = ("cost", "confidence")
+
+    def __init__(self, ride: tuple[np.ndarray, np.ndarray] | None, confident: bool):
+        self.ride, self.confident = ride, confident
+
+    @classmethod
+    def check(cls, path, outputs, meta, class_costs) -> CostHead:
+        if "cost" not in outputs or len(outputs["cost"]) != 2 or outputs["cost"][1] != 1:
+            raise ContractError(f"{path}: an rca model needs output 'cost' N x 1")
+        if "spectrum" in outputs and outputs["spectrum"][1:] != [387]:
+            raise ContractError(f"{path}: output 'spectrum' must be N x 387")
+        if "confidence" in outputs and outputs["confidence"][1:] != [1]:
+            raise ContractError(f"{path}: output 'confidence' must be N x 1")
+        return cls(_ride_units(path, meta), "confidence" in outputs)
+
+    def infer(self, session, patches):
+        names = ["cost", "confidence"] if self.confident else ["cost"]
+        out = session.run(names, {"patches": patches})
+        cost = np.clip(out[0][:, 0], 0.0, 1.0)
+        if self.ride is not None:
+            cost = np.clip(np.interp(cost, *self.ride) / RIDE_FULL_SCALE, 0.0, 1.0)
+        confidence = np.clip(out[1][:, 0], 0.0, 1.0).astype(np.float32) \
+            if self.confident else None
+        return cost.astype(np.float32), confidence
+
+
+@register_kind("semantic")
+class ClassHead(Head):
+    """Class logits per patch (output ``logits``, N x classes), each class costing its entry
+    of ``rca.class_costs`` (the service's ``class_costs`` over the model's own)."""
+
+    def __init__(self, classes: list[str], class_costs: dict[str, float]):
+        self.classes, self.class_costs = classes, class_costs
+        self._table = np.array([class_costs[c] for c in classes], np.float32)
+
+    @classmethod
+    def check(cls, path, outputs, meta, class_costs) -> ClassHead:
+        try:
+            classes = list(json.loads(meta["rca.classes"]))
+            costs = {str(k): float(v) for k, v in json.loads(meta["rca.class_costs"]).items()}
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise ContractError(f"{path}: a semantic model needs rca.classes and "
+                                f"rca.class_costs: {exc}") from None
+        costs.update(class_costs or {})
+        if "logits" not in outputs or outputs["logits"][1:] != [len(classes)]:
+            raise ContractError(f"{path}: a semantic model needs output 'logits' N x "
+                                f"{len(classes)}")
+        lacking = [c for c in classes if c not in costs]
+        if lacking or not all(0.0 <= v <= 1.0 for v in costs.values()):
+            raise ContractError(f"{path}: class_costs must give every class ({lacking} lack "
+                                f"one) a cost in [0, 1]")
+        return cls(classes, costs)
+
+    def infer(self, session, patches):
+        (logits,) = session.run(["logits"], {"patches": patches})
+        return self._table[np.argmax(logits, axis=1)], None
+
+
 @dataclass
 class TerrainModel:
     path: str
@@ -30,14 +129,9 @@ class TerrainModel:
     input_size: int
     mean: np.ndarray
     std: np.ndarray
-    classes: list[str]
-    class_costs: dict[str, float]
     metadata: dict[str, str]
     session: Any                  # onnxruntime.InferenceSession
-    #: an rca model's ``rca.ride_units`` knots (cost, m/s²), or None: costs served as they are
-    ride: tuple[np.ndarray, np.ndarray] | None = None
-    #: the model has a ``confidence`` output (familiarity per patch)
-    confident: bool = False
+    head: Head
 
     def run(self, patches: np.ndarray) -> np.ndarray:
         """N x 3 x S x S normalised patches -> N costs in [0, 1] (in ride units where the
@@ -47,18 +141,7 @@ class TerrainModel:
     def infer(self, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Costs as :meth:`run`, and each patch's confidence in [0, 1] where the model has
         that output (None where not), from one pass."""
-        if self.kind == "rca":
-            names = ["cost", "confidence"] if self.confident else ["cost"]
-            out = self.session.run(names, {"patches": patches})
-            cost = np.clip(out[0][:, 0], 0.0, 1.0)
-            if self.ride is not None:
-                cost = np.clip(np.interp(cost, *self.ride) / RIDE_FULL_SCALE, 0.0, 1.0)
-            confidence = np.clip(out[1][:, 0], 0.0, 1.0).astype(np.float32) \
-                if self.confident else None
-            return cost.astype(np.float32), confidence
-        (logits,) = self.session.run(["logits"], {"patches": patches})
-        table = np.array([self.class_costs[c] for c in self.classes], np.float32)
-        return table[np.argmax(logits, axis=1)], None
+        return self.head.infer(self.session, patches)
 
 
 def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = None,
@@ -67,7 +150,7 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
 
     The rules, in order: the file opens in onnxruntime (:func:`_open`); the metadata
     (:func:`_check_metadata`); the input (:func:`_check_input`); the outputs of its kind
-    (:func:`_check_outputs`); a test run on zeros (:func:`_check_test_run`).
+    (its :class:`Head`'s ``check``); a test run on zeros (:func:`_check_test_run`).
     """
     p = Path(path)
     if not p.is_file():
@@ -77,14 +160,12 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
     meta = dict(session.get_modelmeta().custom_metadata_map)
     kind, patch, size, mean, std = _check_metadata(path, meta)
     _check_input(path, session, size)
-    classes, costs = _check_outputs(path, session, kind, meta, class_costs)
+    outputs = {o.name: o.shape for o in session.get_outputs()}
+    head = KINDS[kind].check(path, outputs, meta, class_costs)
     model = TerrainModel(path=str(p), model_id=f"{p.name}@{hashlib.sha256(data).hexdigest()[:12]}",
                          kind=kind, patch_size=patch, input_size=size, mean=mean, std=std,
-                         classes=classes, class_costs=costs, metadata=meta, session=session,
-                         ride=_ride_units(path, meta) if kind == "rca" else None,
-                         confident=kind == "rca" and any(o.name == "confidence"
-                                                         for o in session.get_outputs()))
-    _check_test_run(path, session, kind, size)
+                         metadata=meta, session=session, head=head)
+    _check_test_run(path, session, head, size)
     model.infer(np.zeros((batch, 3, size, size), np.float32))   # warm up at the serving batch
     return model
 
@@ -114,8 +195,8 @@ def _check_metadata(path: str, meta: dict[str, str]):
         raise ContractError(f"{path}: contract version {meta['rca.contract']!r}, "
                             f"this service serves {CONTRACT!r}")
     kind = meta["rca.kind"]
-    if kind not in ("rca", "semantic"):
-        raise ContractError(f"{path}: rca.kind must be rca or semantic, not {kind!r}")
+    if kind not in KINDS:
+        raise ContractError(f"{path}: rca.kind must be one of {', '.join(KINDS)}, not {kind!r}")
     try:
         patch, size = int(meta["rca.patch_size"]), int(meta["rca.input_size"])
         norm = json.loads(meta["rca.normalization"])
@@ -161,37 +242,7 @@ def _check_input(path: str, session, size: int) -> None:
                             f"is {inputs[0].type} {shape}")
 
 
-def _check_outputs(path: str, session, kind: str, meta: dict[str, str],
-                   class_costs: dict[str, float] | None) -> tuple[list[str], dict[str, float]]:
-    """An rca model's cost (and spectrum) outputs; a semantic model's logits and its class
-    cost table (``class_costs`` over the model's own): (classes, costs)."""
-    outputs = {o.name: o.shape for o in session.get_outputs()}
-    if kind == "rca":
-        if "cost" not in outputs or len(outputs["cost"]) != 2 or outputs["cost"][1] != 1:
-            raise ContractError(f"{path}: an rca model needs output 'cost' N x 1")
-        if "spectrum" in outputs and outputs["spectrum"][1:] != [387]:
-            raise ContractError(f"{path}: output 'spectrum' must be N x 387")
-        if "confidence" in outputs and outputs["confidence"][1:] != [1]:
-            raise ContractError(f"{path}: output 'confidence' must be N x 1")
-        return [], {}
-    try:
-        classes = list(json.loads(meta["rca.classes"]))
-        costs = {str(k): float(v) for k, v in json.loads(meta["rca.class_costs"]).items()}
-    except (KeyError, ValueError, TypeError, AttributeError) as exc:
-        raise ContractError(f"{path}: a semantic model needs rca.classes and "
-                            f"rca.class_costs: {exc}") from None
-    costs.update(class_costs or {})
-    if "logits" not in outputs or outputs["logits"][1:] != [len(classes)]:
-        raise ContractError(f"{path}: a semantic model needs output 'logits' N x "
-                            f"{len(classes)}")
-    lacking = [c for c in classes if c not in costs]
-    if lacking or not all(0.0 <= v <= 1.0 for v in costs.values()):
-        raise ContractError(f"{path}: class_costs must give every class ({lacking} lack one) "
-                            f"a cost in [0, 1]")
-    return classes, costs
-
-
-def _check_test_run(path: str, session, kind: str, size: int) -> None:
+def _check_test_run(path: str, session, head: Head, size: int) -> None:
     """Two rows of zeros in: every output has two rows of finite values (costs in [0, 1])."""
     probe = np.zeros((2, 3, size, size), np.float32)
     try:
@@ -203,6 +254,6 @@ def _check_test_run(path: str, session, kind: str, size: int) -> None:
         if value.shape[0] != 2 or not np.all(np.isfinite(value)):
             raise ContractError(f"{path}: output {name!r} of the test run is not 2 rows of "
                                 f"finite values")
-    for name in ("cost", "confidence") if kind == "rca" else ():
+    for name in head.bounded:
         if name in results and not np.all((results[name] >= 0) & (results[name] <= 1)):
             raise ContractError(f"{path}: {name!r} of the test run is outside [0, 1]")

@@ -23,15 +23,12 @@ import pkgutil
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from services.terrain.config import TerrainSettings
+from services.terrain.projection import GroundProjection, PatchGrid
 from shared import messages as m
-
-if TYPE_CHECKING:
-    from services.terrain.config import TerrainSettings
-    from services.terrain.core import GroundProjection, PatchGrid
 
 
 class Backend(ABC):
@@ -79,7 +76,7 @@ class PointsBackend(Backend):
 
     def grid_costs(self, projection: GroundProjection) -> np.ndarray:
         """The costmap of the newest points (NaN where no point fell)."""
-        cost = np.full(projection.index.shape, np.nan, np.float32)
+        cost = np.full(projection.shape, np.nan, np.float32)
         if self.points is not None and len(self.points):
             self.fill(cost, self.points, projection)
         return cost
@@ -89,7 +86,7 @@ class PointsBackend(Backend):
         """Write the known cells' costs into ``cost`` (rows x cols, NaN)."""
 
 
-Factory = Callable[["TerrainSettings", "str | None"], Backend]
+Factory = Callable[[TerrainSettings, "str | None"], Backend]
 
 
 @dataclass(frozen=True)
@@ -99,6 +96,7 @@ class Registration:
     colour: tuple[int, int, int]     # BGR, for pictures and figures
     doc: str
     role: str = "baseline"
+    rank: int = 0
 
 
 _REGISTRY: dict[str, Registration] = {}
@@ -108,16 +106,19 @@ _discovered = False
 ROLES = ("method", "baseline", "ablation")
 
 
-def register_backend(name: str, *, colour: tuple[int, int, int],
-                     role: str = "baseline") -> Callable[[Factory], Factory]:
-    """Register ``make(settings, model_path) -> Backend`` under ``name``."""
+def register_backend(name: str, *, colour: tuple[int, int, int], role: str = "baseline",
+                     rank: int = 0) -> Callable[[Factory], Factory]:
+    """Register ``make(settings, model_path) -> Backend`` under ``name``.  Tables and
+    figures list the backends by role (the method, the baselines, the ablations), then by
+    ``rank`` within it (the paper's order), then by name."""
     if role not in ROLES:
         raise ValueError(f"terrain backend {name!r}: role must be one of {ROLES}, not {role!r}")
 
     def add(make: Factory) -> Factory:
         if name in _REGISTRY and _REGISTRY[name].make is not make:
             raise ValueError(f"terrain backend {name!r} is registered twice")
-        _REGISTRY[name] = Registration(name, make, colour, (make.__doc__ or "").strip(), role)
+        _REGISTRY[name] = Registration(name, make, colour, (make.__doc__ or "").strip(), role,
+                                       rank)
         return make
 
     return add
@@ -130,11 +131,8 @@ def registry() -> dict[str, Registration]:
         for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
             importlib.import_module(f"{__name__}.{info.name}")
         _discovered = True
-    return dict(sorted(_REGISTRY.items(), key=lambda kv: ORDER.get(kv[0], len(ORDER))))
-
-
-#: the paper's order in tables and figures, then the ablations; other backends follow by name
-ORDER = {"rca": 0, "semantic": 1, "geometric": 2, "semantic-comfort": 3, "roughness": 4}
+    return dict(sorted(_REGISTRY.items(),
+                       key=lambda kv: (ROLES.index(kv[1].role), kv[1].rank, kv[0])))
 
 
 def backend_names() -> tuple[str, ...]:

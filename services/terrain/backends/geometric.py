@@ -17,6 +17,7 @@ import numpy as np
 
 from services.terrain.backends import Backend, PointsBackend, register_backend
 from services.terrain.config import TerrainSettings
+from shared.ground import around
 
 VOXEL = 0.2        # m: CMU terrainAnalysis planarVoxelSize
 QUANTILE = 0.25    # CMU terrainAnalysis quantileZ: the ground of a voxel
@@ -48,11 +49,7 @@ class GeometricBackend(PointsBackend):
         ground[has] = z[first[has] + (QUANTILE * (count[has] - 1)).astype(np.int64)]
         top = np.full(vr * vc, -np.inf)
         np.maximum.at(top, voxel, z)
-        g = ground.reshape(vr, vc)
-        hi = np.pad(np.nan_to_num(g, nan=-np.inf), 1, constant_values=-np.inf)
-        lo = np.pad(np.nan_to_num(g, nan=np.inf), 1, constant_values=np.inf)
-        near_hi = np.max([hi[i:i + vr, j:j + vc] for i in range(3) for j in range(3)], axis=0)
-        near_lo = np.min([lo[i:i + vr, j:j + vc] for i in range(3) for j in range(3)], axis=0)
+        near_lo, near_hi = around(ground.reshape(vr, vc))
         s = self.s
         value = np.clip((near_hi - near_lo - s.ground_height)
                         / (s.obstacle_height - s.ground_height), 0.0, 1.0)
@@ -61,7 +58,7 @@ class GeometricBackend(PointsBackend):
         cost[:] = np.repeat(np.repeat(value, k, axis=0), k, axis=1)[:rows, :cols]
 
 
-@register_backend("geometric", colour=(60, 170, 40))
+@register_backend("geometric", colour=(60, 170, 40), rank=1)
 def make_geometric(settings: TerrainSettings, model_path: str | None) -> Backend:
     """Rigid 3-D from ``sensors/points``: obstacles, and ground costed by slope and steps
     (paper baseline; needs no model)."""

@@ -56,7 +56,7 @@ class RoughnessBackend(PointsBackend):
         cost[known] = value[known]
 
 
-@register_backend("roughness", colour=(120, 200, 140), role="ablation")
+@register_backend("roughness", colour=(120, 200, 140), role="ablation", rank=1)
 def make_roughness(settings: TerrainSettings, model_path: str | None) -> Backend:
     """Height steps and roughness from ``sensors/points``, graded (ablation; needs no model)."""
     return RoughnessBackend(settings)

@@ -241,6 +241,39 @@ def test_a_model_with_confidence_gives_the_costmap_a_confidence_layer(tmp_path):
         load(build.brightness_model(tmp_path / "over.onnx", confidence=3.0))
 
 
+
+def test_a_model_kind_is_one_registered_head(tmp_path):
+    """A kind the contract does not know is refused; registered (one class, as a backend's
+    file would), the same file loads and serves through it."""
+    from services.terrain.contract import KINDS, Head, register_kind
+
+    path = build.brightness_model(tmp_path / "inverse.onnx", meta={"rca.kind": "inverse"})
+    with pytest.raises(ContractError, match="rca.kind must be one of rca, semantic"):
+        load(path)
+
+    class InverseHead(Head):            # cost 1 - the model's output: a kind of its own
+        bounded = ("cost",)
+
+        @classmethod
+        def check(cls, path, outputs, meta, class_costs):
+            if "cost" not in outputs:
+                raise ContractError(f"{path}: an inverse model needs output 'cost'")
+            return cls()
+
+        def infer(self, session, patches):
+            (cost,) = session.run(["cost"], {"patches": patches})
+            return 1.0 - cost[:, 0], None
+
+    register_kind("inverse")(InverseHead)
+    try:
+        model, rca = load(path), load(build.brightness_model(tmp_path / "rca.onnx"))
+        patches = np.random.default_rng(0).normal(size=(4, 3, 16, 16)).astype(np.float32)
+        assert model.kind == "inverse"
+        np.testing.assert_allclose(model.run(patches), 1.0 - rca.run(patches), atol=1e-6)
+    finally:
+        del KINDS["inverse"]
+
+
 def test_contract_violations_are_refused(models, tmp_path):
     d = models["dir"]
     with pytest.raises(ContractError, match="no such model file"):
