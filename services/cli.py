@@ -25,7 +25,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "export": ("services.tools.export", "a recording to Foxglove schemas; trained networks to ONNX"),
     "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
     "train": ("training.commands.train", "train the RCA and semantic models from recordings"),
-    "eval": ("training.commands.eval", "closed-loop evaluation: scenes x backends x runs, PMI"),
+    "eval": ("evaluation.command", "closed-loop evaluation: scenes x backends x runs, PMI"),
     "up": ("services.up.__main__", "the whole stack on this machine, supervised, live status"),
     "status": ("services.tools.status", "liveliness, rates and backend of a running stack"),
     "keys": ("services.tools.keys", "print the key table for a vehicle"),

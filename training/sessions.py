@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from services.recorder.mcapio import read
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.codec import DecodeError, decode
 from shared.geometry import quat_to_matrix
 from shared.keys import Keys, topic
+from shared.mcapio import read
 
 
 class DatasetError(ValueError):

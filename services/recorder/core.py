@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 from services.recorder.config import RecorderSettings
-from services.recorder.mcapio import SessionWriter
 from shared.keys import matches
+from shared.mcapio import SessionWriter
 
 
 class RecorderCore:

@@ -14,9 +14,9 @@ from pathlib import Path
 
 from services.estimator.core import EstimatorCore
 from services.recorder.core import session_metadata
-from services.recorder.mcapio import SessionWriter
 from services.sim.core import SimCore
 from shared.codec import encode
+from shared.mcapio import SessionWriter
 from shared.wiring import LockStep
 
 

@@ -56,7 +56,7 @@ class FoxgloveExporter:
 
 
 def export_foxglove(inputs: list[str], output: str, overwrite: bool = False) -> int:
-    from services.recorder.mcapio import read
+    from shared.mcapio import read
     out = FoxgloveExporter(output, overwrite)
     try:
         for rec in read(inputs):

@@ -46,13 +46,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _vehicle_of(path: str) -> str:
-    from services.recorder.mcapio import read_metadata
+    from shared.mcapio import read_metadata
     meta, _ = read_metadata(path)
     return meta.get("rca.session", {}).get("vehicle", "wheelchair")
 
 
 def _recover(args) -> int:
-    from services.recorder.mcapio import recover
+    from shared.mcapio import recover
     out = args.output or str(Path(args.file).with_suffix("")) + ".recovered.mcap"
     try:
         n, complete = recover(args.file, out, args.vehicle or _vehicle_of(args.file))
@@ -65,7 +65,7 @@ def _recover(args) -> int:
 
 
 def _info(files) -> int:
-    from services.recorder.mcapio import info
+    from shared.mcapio import info
     for f in files:
         if not Path(f).exists():
             print(f"rca record info: no such file {f}")

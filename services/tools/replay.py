@@ -46,8 +46,8 @@ def _names(key: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.recorder.mcapio import info, read
     from shared.bus import Bus
+    from shared.mcapio import info, read
 
     cfg = tool_config(args, "rca replay")
     rate = 0.0 if args.rate == "max" else float(args.rate)

@@ -6,15 +6,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from evaluation.runs import AXES, RunResult, command_peaks, path_length, result_of, terrain_share
+from evaluation.statistics import paired, summarise, targets
+from evaluation.study import spearman_table
 from services.cli import main
 from services.planner.closed_loop import drive
-from services.recorder.mcapio import read
 from services.sim import scenario as scenarios
+from services.sim.core import wheel_share
 from services.terrain.backends import backend_names
 from shared import messages as m
 from shared.codec import decode
 from shared.comfort import session_pmi
-from training import evaluation as ev
+from shared.mcapio import read
 
 MODELS = Path(__file__).parents[2] / "models"
 
@@ -54,18 +57,18 @@ def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
         az = np.array([s.linear_acceleration.z for s in states])
         gyro = np.array([s.angular_velocity.as_array() for s in states])
         again = session_pmi(stamps, az, gyro)
-        for axis in ev.AXES:
+        for axis in AXES:
             assert again[axis] == pytest.approx(run["pmi"][axis], rel=1e-9)
 
 
 @pytest.mark.integration
 def test_lockstep_runs_are_deterministic_for_a_seed():
     scene = scenarios.load("scene5_gravel")
-    a = ev.result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
+    a = result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
                                                               limit_s=6.0))
-    b = ev.result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
+    b = result_of(scene, "geometric", 4, "lockstep", drive(scene, "geometric", seed=4,
                                                               limit_s=6.0))
-    c = ev.result_of(scene, "geometric", 5, "lockstep", drive(scene, "geometric", seed=5,
+    c = result_of(scene, "geometric", 5, "lockstep", drive(scene, "geometric", seed=5,
                                                               limit_s=6.0))
     assert a.trajectory == b.trajectory and a.pmi == b.pmi and a.peak_jerk == b.peak_jerk
     assert a.pmi != c.pmi                       # another seed, another ride
@@ -97,7 +100,7 @@ def test_spearman_table_is_scipys_over_the_within_group_ranks(tmp_path):
             zr.append(z[i])
     path = tmp_path / "rankings.csv"
     path.write_text("\n".join(rows) + "\n")
-    table = {r["axis"]: r for r in ev.spearman_table(path)}
+    table = {r["axis"]: r for r in spearman_table(path)}
     assert table["z"]["rho"] == pytest.approx(1.0) and table["z"]["n"] == 18
     assert table["pitch"]["rho"] == pytest.approx(-1.0)
     assert table["z"]["p"] == pytest.approx(spearmanr(human, zr).pvalue)
@@ -110,16 +113,16 @@ def test_command_peaks_and_path_metrics_by_hand():
     # v ramps 0 -> 1 m/s over 1 s at 20 Hz: accel 1 m/s², then holds: jerk 20 m/s³ at the knee
     t = np.arange(0, 2.0, 0.05)
     v = np.clip(t, 0, 1.0)
-    accel, jerk = ev.command_peaks([(int(s * 1e9), x, 0.0) for s, x in zip(t, v)])
+    accel, jerk = command_peaks([(int(s * 1e9), x, 0.0) for s, x in zip(t, v)])
     assert accel == pytest.approx(1.0) and jerk == pytest.approx(20.0, rel=1e-6)
-    assert ev.path_length([(0, 0), (3, 4), (3, 5)]) == pytest.approx(6.0)
+    assert path_length([(0, 0), (3, 4), (3, 5)]) == pytest.approx(6.0)
 
 
 @pytest.mark.integration
 def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
     import csv
 
-    from training.video import read_back
+    from evaluation.video import read_back
 
     folder = quick / "report" / "videos"
     videos = sorted(folder.glob("video_*.mp4"))
@@ -139,13 +142,13 @@ def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
     by_z = sorted(key, key=lambda r: float(r["pmi_z"]))
     filled.write_text("group,video,rank\n" + "".join(
         f"scene2_tactile,{r['video']},{i + 1}\n" for i, r in enumerate(by_z)))
-    table = {r["axis"]: r for r in ev.spearman_table(filled, folder / "key.csv")}
+    table = {r["axis"]: r for r in spearman_table(filled, folder / "key.csv")}
     assert table["z"]["rho"] == pytest.approx(1.0)
     assert main(["eval", "spearman", str(filled), "--key", str(folder / "key.csv")]) == 0
 
 
 def _result(scene, backend, seed, z):
-    return ev.RunResult(scene=scene, backend=backend, seed=seed, transport="lockstep",
+    return RunResult(scene=scene, backend=backend, seed=seed, transport="lockstep",
                         success=True, reached=True, curb_contacts=0, time_s=30.0, path_m=10.0,
                         straight_m=10.0, path_ratio=1.0, min_clearance_m=None,
                         pmi={"z": z, "roll": 1.0 + 0.1 * seed, "pitch": 1.0, "yaw": 1.0},
@@ -159,12 +162,12 @@ def test_paired_intervals_say_lower_only_where_they_exclude_zero():
                     _result("s", "geometric", seed, 2.0 + 0.07 * seed),
                     _result("s", "semantic", seed, 1.0 + 0.05 * seed + (0.3 if seed % 2 else
                                                                         -0.3))]
-    pairs = ev.paired(results)["s"]
+    pairs = paired(results)["s"]
     assert pairs["geometric"]["PMI z"]["verdict"] == "lower"
     assert pairs["geometric"]["PMI z"]["high"] < 0
     assert pairs["semantic"]["PMI z"]["verdict"] == "tie"
     assert pairs["semantic"]["PMI z"]["low"] < 0 < pairs["semantic"]["PMI z"]["high"]
-    few = ev.paired([_result("s", "rca", 0, 1.0), _result("s", "geometric", 0, 2.0)])
+    few = paired([_result("s", "rca", 0, 1.0), _result("s", "geometric", 0, 2.0)])
     assert few["s"]["geometric"]["PMI z"]["verdict"].startswith("n/a")
 
 
@@ -177,8 +180,8 @@ def test_the_targets_compare_rca_with_the_paper_baselines_and_report_the_ablatio
                     _result("s", "geometric", seed, 2.0 + 0.07 * seed),
                     _result("s", "semantic", seed, 1.5 + 0.06 * seed),
                     _result("s", "semantic-comfort", seed, 0.5 + 0.05 * seed)]
-    pairs = ev.paired(results)
-    check = ev.targets(ev.summarise(results), pairs)
+    pairs = paired(results)
+    check = targets(summarise(results), pairs)
     assert pairs["s"]["semantic-comfort"]["PMI z"]["verdict"] == "higher"   # reported
     assert check["rca_lower_ci"]["z"] == ["s"]
 
@@ -193,9 +196,9 @@ def test_a_wheel_on_gravel_counts_though_the_chair_centre_is_on_asphalt():
     # driving east 0.25 m south of the gravel: the left drive wheel (0.28 m) is on it
     along = [(x, 1.75, 0.0) for x in np.arange(1.0, 9.0, 0.1)]
     clear = [(x, 1.0, 0.0) for x in np.arange(1.0, 9.0, 0.1)]
-    assert ev.wheel_share(world, along) == {"asphalt": 1.0, "gravel": 1.0}
-    assert ev.wheel_share(world, clear) == {"asphalt": 1.0}
-    assert ev.terrain_share(world, [p[:2] for p in along]) == {"asphalt": 1.0}
+    assert wheel_share(world, along) == {"asphalt": 1.0, "gravel": 1.0}
+    assert wheel_share(world, clear) == {"asphalt": 1.0}
+    assert terrain_share(world, [p[:2] for p in along]) == {"asphalt": 1.0}
     # facing north the castors lead by 0.45 m: 0.4 m short of the gravel they are on it
-    assert ev.wheel_share(world, [(5.0, 1.6, np.pi / 2)]) == {"asphalt": 1.0, "gravel": 1.0}
-    assert ev.wheel_share(world, [(5.0, 1.5, np.pi / 2)]) == {"asphalt": 1.0}
+    assert wheel_share(world, [(5.0, 1.6, np.pi / 2)]) == {"asphalt": 1.0, "gravel": 1.0}
+    assert wheel_share(world, [(5.0, 1.5, np.pi / 2)]) == {"asphalt": 1.0}

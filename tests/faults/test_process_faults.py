@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from services.recorder.mcapio import read
 from shared import messages as m
 from shared import security
 from shared.bus import Bus, RequestError, zenoh_config
+from shared.mcapio import read
 from tests.conftest import free_port, loopback_config, read_until, wait_until
 from tests.faults.conftest import path_length, xy
 from tests.stack import ROOT, SCENE, Up

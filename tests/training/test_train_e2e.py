@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from services.cli import main
-from services.recorder.mcapio import SessionWriter
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.sim.offline import record
 from shared import messages as m
 from shared.codec import encode
 from shared.config import load_config
+from shared.mcapio import SessionWriter
 
 pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 

@@ -10,9 +10,9 @@ from mcap.reader import make_reader
 
 from services.recorder.config import RecorderSettings
 from services.recorder.core import RecorderCore
-from services.recorder.mcapio import info, read, read_metadata, recover
 from shared import messages as m
 from shared.codec import encode
+from shared.mcapio import info, read, read_metadata, recover
 
 KEY = "rca/wheelchair/sensors/imu"
 

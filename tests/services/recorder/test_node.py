@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.recorder.mcapio import read, read_metadata
 from services.tools.export import export_foxglove
 from shared import messages as m
 from shared.bus import Bus, RequestError
 from shared.codec import decode
+from shared.mcapio import read, read_metadata
 from tests.conftest import key_stats, loopback_config, wait_until
 
 pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only

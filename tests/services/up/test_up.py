@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.recorder.mcapio import info, read_metadata
+from shared.mcapio import info, read_metadata
 from tests.conftest import free_port, wait_until
 from tests.stack import Up, stack_pids
 

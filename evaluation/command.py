@@ -95,12 +95,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _spearman(rankings: str | None, key: str | None) -> int:
-    from training import evaluation as ev
+    from evaluation.study import spearman_table
 
     if not rankings:
         raise _Refused("give the rankings CSV")
     try:
-        table = ev.spearman_table(rankings, key)
+        table = spearman_table(rankings, key)
     except (OSError, ValueError) as exc:
         raise _Refused(str(exc)) from None
     print(f"{'axis':<6} {'rho':>7} {'p':>10} {'n':>5}")
@@ -111,11 +111,11 @@ def _spearman(rankings: str | None, key: str | None) -> int:
 
 def _scenes(args) -> tuple[dict, dict]:
     """The scenes by name, and what each was loaded from (for ``rca up --scenario``)."""
+    from evaluation.runs import SCENES
     from services.sim import scenario as scenarios
     from shared.config import ConfigError
-    from training import evaluation as ev
 
-    names = args.scenario or ([QUICK_SCENE] if args.quick else list(ev.SCENES))
+    names = args.scenario or ([QUICK_SCENE] if args.quick else list(SCENES))
     scenes, sources = {}, {}
     try:
         for n in names:
@@ -150,13 +150,13 @@ def _stack(args):
 def _one_run(transport: str, scene, source: str, backend: str, seed: int, cfg, limit: float,
              record: Path | None, video: Path | None):
     """One run in a worker process: (result, wall seconds)."""
-    from training import evaluation as ev
+    from evaluation.runs import run_lockstep, run_zenoh
 
     t = time.monotonic()
     if transport == "zenoh":
-        r = ev.run_zenoh(scene, backend, seed, cfg, limit, source)
+        r = run_zenoh(scene, backend, seed, cfg, limit, source)
     else:
-        r = ev.run_lockstep(scene, backend, seed, cfg, limit, record, video)
+        r = run_lockstep(scene, backend, seed, cfg, limit, record, video)
     return r, time.monotonic() - t
 
 
@@ -171,7 +171,7 @@ def _video_names(tasks: list, folder: Path, seed: int) -> dict:
 def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs) -> list | None:
     """Every task on the pool or the cluster, a line each as it ends; None when one failed
     (it is named on stderr and the rest is cancelled)."""
-    from training import evaluation as ev
+    from evaluation.runs import AXES
 
     results = []
     with executor(args.cluster, max(1, min(args.jobs, len(tasks))), needs) as pool:
@@ -191,7 +191,7 @@ def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs) -> list |
                     f.cancel()
                 return None
             results.append(r)
-            pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in ev.AXES)
+            pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in AXES)
             print(f"{name:<24} {backend:<9} seed {seed}  "
                   f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
                   f"({wall:.0f} s)", flush=True)
@@ -200,7 +200,8 @@ def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs) -> list |
 
 def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, models) -> int:
     """Every scene x run x backend, one line each, then the report."""
-    from training import evaluation as ev
+    from evaluation.report import write_report
+    from evaluation.study import write_study
 
     runs = 1 if args.quick else args.runs
     if args.transport == "zenoh":
@@ -230,9 +231,9 @@ def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, model
                 "seed": args.seed, "transport": args.transport, "config": cfg.source,
                 "models": models, "limit_s": args.limit,
                 "wall_s": round(time.monotonic() - t0, 1)}
-    path, check = ev.write_report(results, Path(args.out), scenes, settings)
+    path, check = write_report(results, Path(args.out), scenes, settings)
     if videos:
-        print(ev.write_study(results, {t: videos[t] for t in tasks}, Path(args.out) / "videos"))
+        print(write_study(results, {t: videos[t] for t in tasks}, Path(args.out) / "videos"))
     print(f"{path}: every run succeeded: {check['all_succeed']}; RCA lowest PMI in "
           f"{check['rca_lowest_pmi_scenes']} of {len(check['rca_lowest_pmi'])} scenes")
     return 0
