@@ -4,6 +4,10 @@
 # Every rca service is a Zenoh client of it, from the one image, with its own certificate.
 # Once, before the first start:  rca certs init certs/   (with --sim for the sim profile)
 #   (without rca installed: docker run --rm -v "$PWD/certs:/out" rca-nav certs init /out)
+# Each container is handed its own certificate folder only (certs/<vehicle>/<identity>/:
+# its certificate, its key, the CA's certificate); certs/ca/, the CA's key, is mounted nowhere.
+# Another vehicle id (RCA_VEHICLE_ID): rca certs issue certs/ --vehicle ID, then regenerate
+# the router config (rca certs router-config /certs --unchecked --vehicle ID ...).
 # Add the simulator (no vehicle) with `docker compose --profile sim up`, the live
 # Foxglove view with `--profile view` (published on the chair's 127.0.0.1:8765 only: reach it
 # through `ssh -L 8765:127.0.0.1:8765 chair`, then ws://127.0.0.1:8765; it connects as the
@@ -23,11 +27,6 @@ x-rca-service: &rca-service
     RCA_ZENOH_CERTS: /certs
     RCA_VEHICLE_ID: ${RCA_VEHICLE_ID:-wheelchair}
     RCA_CONFIG: /app/config/wheelchair.toml
-  volumes:
-    - ./config:/app/config:ro
-    - ./certs:/certs:ro
-    - ./models:/app/models
-    - ./sessions:/app/sessions
 
 services:
   zenohd:
@@ -40,34 +39,54 @@ services:
     shm_size: 512m
     volumes:
       - ./config:/app/config:ro
-      - ./certs:/certs:ro
+      - ./certs/router:/certs:ro
     ports:
       - "127.0.0.1:7448:7448"     # this machine only; other machines join the compose network
 
   estimator:
     <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/estimator:/certs:ro
     command: ["estimator"]
 
   terrain:
     <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/terrain:/certs:ro
+      - ./models:/app/models:ro
     # models/rca.onnx (shipped, or your own: rca train all); swap live with `rca backend`
     command: ["terrain", "--backend", "rca"]
 
   planner:
     <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/planner:/certs:ro
     command: ["planner"]
 
   recorder:
     <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/recorder:/certs:ro
+      - ./sessions:/app/sessions
     command: ["recorder", "--out", "/app/sessions"]
 
   sim:
     <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/sim:/certs:ro
     command: ["sim", "--scenario", "scene1_curb_ramp"]
     profiles: ["sim"]
 
   view:
     <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/viewer:/certs:ro
     command: ["view", "--host", "0.0.0.0"]
     ports:
       - "127.0.0.1:8765:8765"     # this host only: ssh -L 8765:127.0.0.1:8765 chair, then ws://127.0.0.1:8765

@@ -89,12 +89,14 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
     if z.certs:
         if mode == "router":
             conf.insert_json5("transport/link/tls", json.dumps(security.router_tls(z.certs)))
-            conf.insert_json5("access_control", json.dumps(security.acl()))
+            vehicles = security.router_vehicles(z.certs) or [cfg.vehicle_id]
+            conf.insert_json5("access_control", json.dumps(security.acl(vehicles)))
         else:
             who = z.identity or identity
             if who is None:
                 raise security.SecurityError("a secure bus needs an identity ([zenoh] identity)")
-            conf.insert_json5("transport/link/tls", json.dumps(security.client_tls(z.certs, who)))
+            conf.insert_json5("transport/link/tls",
+                              json.dumps(security.client_tls(z.certs, who, cfg.vehicle_id)))
     return conf
 
 

@@ -100,7 +100,7 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
             cfg.zenoh.listen = list(default_listen)
         if cfg.zenoh.certs:
             from shared.security import identity_files
-            identity_files(cfg.zenoh.certs, cfg.zenoh.identity or service)
+            identity_files(cfg.zenoh.certs, cfg.zenoh.identity or service, cfg.vehicle_id)
     except (ConfigError, ValueError) as exc:
         log.error("refusing to start %s: %s", service, exc)
         return 2

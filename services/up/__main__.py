@@ -90,24 +90,32 @@ def _raise_stop(signum, frame):
     raise _Stop(signal.Signals(signum).name)
 
 
-def specs(args, endpoint: str, own_router: bool):
+def specs(args, endpoint: str, own_router: bool, vehicle: str = "wheelchair"):
     """The processes of this run, in start order: a router when none listens, then every
-    service whose manifest ``launch`` starts it with these arguments."""
+    service whose manifest ``launch`` starts it with these arguments.  On the secure bus
+    each is handed its own certificate folder only (``DIR/<vehicle>/<identity>/``, the
+    router ``DIR/router/``): no process can read another's key or the CA's."""
     from services.up.supervisor import Spec
     from shared.manifest import services
+    from shared.security import identity_files
+
+    def certs(identity: str) -> list[str]:
+        if not args.secure:
+            return []
+        return ["--certs", str(identity_files(args.secure, identity, vehicle)[1].parent)]
 
     rca = [sys.executable, "-m", "services.cli"]
-    secure = ["--certs", args.secure] if args.secure else []
-    common = ["--connect", endpoint, "--log-level", args.log_level] + secure + \
+    common = ["--connect", endpoint, "--log-level", args.log_level] + \
         (["--config", args.config] if args.config else [])
     out = []
     if own_router:
         out.append(Spec("router", rca + ["router", "--listen", endpoint, "--log-level",
-                                         args.log_level] + secure))
+                                         args.log_level] + certs("router")))
     for spec in services():
         extra = spec.launch(args) if spec.launch else None
         if extra is not None:
-            out.append(Spec(spec.name, rca + [spec.cli] + extra + common))
+            own = certs(spec.certificate) if spec.certificate else []
+            out.append(Spec(spec.name, rca + [spec.cli] + extra + common + own))
     return out
 
 
@@ -125,7 +133,8 @@ class StackRun:
         self.own_router = not listening(self.endpoint)
         cfg.zenoh.mode, cfg.zenoh.connect, cfg.zenoh.listen = "client", [self.endpoint], []
         cfg.zenoh.certs = args.secure
-        self.sup = Supervisor(specs(args, self.endpoint, self.own_router), args.restarts, say,
+        self.sup = Supervisor(specs(args, self.endpoint, self.own_router, cfg.vehicle_id),
+                              args.restarts, say,
                               start_new_session=True)  # Ctrl-C reaches rca up only
         self.services = [n for n in self.sup.children if n != "router"]
         self.monitor = StackMonitor(services=tuple(self.services))
@@ -312,7 +321,7 @@ def run(args: argparse.Namespace) -> int:
             started = [s.certificate for s in services() if s.certificate and s.launch
                        and s.launch(args) is not None]
             for who in dict.fromkeys(["router", "user", "operator", *started]):
-                identity_files(args.secure, who)
+                identity_files(args.secure, who, cfg.vehicle_id)
         endpoint = SECURE_ROUTER if args.secure else DEFAULT_ROUTER
         if args.router is None and listening(endpoint):
             raise ValueError(f"a router this run did not start listens on {endpoint}; "

@@ -136,7 +136,7 @@ def test_strangers_on_the_secure_stack_cannot_drive_stop_or_forge(tmp_path, figu
             port = endpoint.rsplit(":", 1)[1]
             plain_ok = _connects(loopback_config(connect=f"tcp/127.0.0.1:{port}", mode="client"))
             anonymous = loopback_config(connect=endpoint, mode="client")
-            anonymous_ok = _connects(anonymous, {"root_ca_certificate": str(certs / "ca.pem")})
+            anonymous_ok = _connects(anonymous, {"root_ca_certificate": str(certs / "ca" / "ca.pem")})
         finally:
             health.undeclare()
         assert up.proc.wait(timeout=120) == 0, up.log()     # it reached its goal regardless

@@ -80,6 +80,8 @@ def test_compose_services_run_real_rca_commands():
     # the secure bus by default: the generated router config, published on loopback only
     assert services["zenohd"]["command"] == ["-c", "/app/config/zenoh/router-secure.json5"]
     assert services["zenohd"]["ports"] == ["127.0.0.1:7448:7448"]
+    assert [v for v in services["zenohd"]["volumes"] if "certs" in v] == \
+        ["./certs/router:/certs:ro"]
     # one /dev/shm, the router's, for the whole stack: large messages in shared memory
     assert services["zenohd"]["ipc"] == "shareable"
     for name, svc in services.items():
@@ -88,7 +90,10 @@ def test_compose_services_run_real_rca_commands():
         assert svc["image"].startswith("rca-nav"), name
         assert svc["environment"]["RCA_ZENOH_CONNECT"] == "tls/zenohd:7448"
         assert svc["environment"]["RCA_ZENOH_CERTS"] == "/certs"
-        assert "./certs:/certs:ro" in svc["volumes"]
+        identity = {"view": "viewer"}.get(svc["command"][0], svc["command"][0])
+        # its own certificate folder only: no other identity's key, never the CA's
+        assert [v for v in svc["volumes"] if "certs" in v] == \
+            [f"./certs/${{RCA_VEHICLE_ID:-wheelchair}}/{identity}:/certs:ro"], name
         assert svc["ipc"] == "service:zenohd", name
         assert command_parser(svc["command"][0]) and \
             {"view": "viewer"}.get(svc["command"][0], svc["command"][0]) in IDENTITIES

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -84,3 +85,22 @@ def test_a_manifest_that_is_not_a_spec_is_refused(tmp_path, monkeypatch):
         for name in ("services.odometry.service", "services.odometry"):
             sys.modules.pop(name, None)
     assert isinstance(services()[0], ServiceSpec)
+
+
+def test_rca_up_secure_hands_each_process_its_own_certificate_folder_only(tmp_path):
+    """No process of ``rca up --secure`` is given another identity's key or the CA's: each
+    ``--certs`` folder holds its own certificate and key and the CA's certificate."""
+    from shared import security
+
+    certs = tmp_path / "certs"
+    security.init_certs(certs, sim=True)
+    given = {p.name: Path(p.argv[p.argv.index("--certs") + 1])
+             for p in specs(_up_args("--secure", str(certs), "--record", "out/s", "--view"),
+                            security.SECURE_ROUTER, own_router=True, vehicle="wheelchair")}
+    assert set(given) == {"router", "recorder", "estimator", "terrain", "planner", "viewer",
+                          "sim"}
+    for name, folder in given.items():
+        identity = "router" if name == "router" else service(name).certificate
+        files = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+        assert files - {security.VEHICLES_FILE} == {"ca.pem", f"{identity}.pem",
+                                                    f"{identity}.key"}, name

@@ -151,26 +151,34 @@ def test_plain_tcp_and_tls_without_a_certificate_cannot_connect(secure, certs, t
     base = {"mode": "client", "scouting/multicast/enabled": False}
     assert not attempt({**base, "connect/endpoints": [f"tcp/127.0.0.1:{port}"]})
     assert not attempt({**base, "connect/endpoints": [endpoint], "transport/link/tls": {
-        "root_ca_certificate": str(certs / "ca.pem")}})
+        "root_ca_certificate": str(certs / "ca" / "ca.pem")}})
     other = tmp_path / "other"
     security.init_certs(other)            # a certificate of another CA
-    tls = security.client_tls(other, "planner")
-    tls["root_ca_certificate"] = str(certs / "ca.pem")
+    tls = security.client_tls(other, "planner", "wheelchair")
+    tls["root_ca_certificate"] = str(certs / "ca" / "ca.pem")
     assert not attempt({**base, "connect/endpoints": [endpoint], "transport/link/tls": tls})
     assert attempt({**base, "connect/endpoints": [endpoint],
-                    "transport/link/tls": security.client_tls(certs, "viewer")})
+                    "transport/link/tls": security.client_tls(certs, "viewer", "wheelchair")})
 
 
-def test_init_refuses_to_replace_a_ca_and_names_each_identity(certs):
+def test_init_refuses_to_replace_a_ca_and_gives_each_key_a_folder_of_its_own(certs):
+    """Each identity's folder holds its certificate (CN naming it and its vehicle), its key
+    and the CA's certificate, nothing else; the CA's key has a folder of its own."""
     from cryptography import x509
 
     with pytest.raises(security.SecurityError, match="exists"):
         security.init_certs(certs)
     for who in IDENTITIES:
-        cert = x509.load_pem_x509_certificate((certs / f"{who}.pem").read_bytes())
+        folder = certs / "router" if who == "router" else certs / "wheelchair" / who
+        assert sorted(p.name for p in folder.iterdir() if p.suffix != ".json") == \
+            sorted(["ca.pem", f"{who}.pem", f"{who}.key"])
+        cert = x509.load_pem_x509_certificate((folder / f"{who}.pem").read_bytes())
         assert cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value == \
-            f"{who}.rca"
-        assert (certs / f"{who}.key").stat().st_mode & 0o077 == 0
+            ("router.rca" if who == "router" else f"{who}.wheelchair.rca")
+        assert (folder / f"{who}.key").stat().st_mode & 0o777 == 0o600
+        assert folder.stat().st_mode & 0o777 == 0o700
+    assert sorted(p.name for p in (certs / "ca").iterdir()) == ["ca.key", "ca.pem"]
+    assert not [p for p in certs.rglob("ca.key") if p.parent.name != "ca"]
     with pytest.raises(security.SecurityError, match="no identity"):
         security.client_tls(certs, "stranger")
 
@@ -179,21 +187,22 @@ def test_the_shipped_router_config_is_the_generated_one():
     """docker-compose's zenohd reads config/zenoh/router-secure.json5: it must be exactly
     what the key table generates (``rca certs router-config /certs --unchecked ...``)."""
     shipped = (ROOT / "config/zenoh/router-secure.json5").read_text()
-    assert shipped == security.router_config_text("/certs", ["tls/0.0.0.0:7448"], check=False)
+    assert shipped == security.router_config_text("/certs", ["tls/0.0.0.0:7448"], check=False,
+                                                  vehicles=["wheelchair"])
 
 
 def test_keys_are_created_private_whatever_the_umask(tmp_path, monkeypatch):
     """Each key is created 0600: with a umask of 0, a key written and then chmod-ed is
     world-readable between the two (a chmod finding a readable key fails this test); a
     key file that is there already is replaced, not written through."""
-    (tmp_path / "c").mkdir()
-    (tmp_path / "c" / "user.key").write_text("old")
-    os.chmod(tmp_path / "c" / "user.key", 0o644)
+    (tmp_path / "c" / "wheelchair" / "user").mkdir(parents=True)
+    (tmp_path / "c" / "wheelchair" / "user" / "user.key").write_text("old")
+    os.chmod(tmp_path / "c" / "wheelchair" / "user" / "user.key", 0o644)
     readable = []
     chmod = os.chmod
 
     def watched_chmod(path, mode, *args, **kwargs):
-        if Path(path).stat().st_mode & 0o077:
+        if Path(path).suffix == ".key" and Path(path).stat().st_mode & 0o077:
             readable.append(Path(path).name)
         chmod(path, mode, *args, **kwargs)
 
@@ -205,6 +214,7 @@ def test_keys_are_created_private_whatever_the_umask(tmp_path, monkeypatch):
         os.umask(old)
     keys = [p for p in written if p.suffix == ".key"]
     assert len(keys) > 3 and all(p.stat().st_mode & 0o777 == 0o600 for p in keys)
+    assert all(p.parent.stat().st_mode & 0o777 == 0o700 for p in keys)   # the old one too
     assert not readable, readable
 
 
@@ -215,7 +225,7 @@ def test_a_vehicles_certificates_have_no_simulator_and_say_how_to_get_one(tmp_pa
     assert "sim.pem" not in written and "sim.key" not in written
     assert {"drivers.pem", "drivers.key", "user.pem", "planner.key"} <= written
     with pytest.raises(security.SecurityError, match=r"rca certs init .* --sim"):
-        security.identity_files(tmp_path / "v", "sim")
+        security.identity_files(tmp_path / "v", "sim", "wheelchair")
     assert "sim.pem" in {p.name for p in security.init_certs(tmp_path / "s", sim=True)}
 
 
@@ -224,9 +234,68 @@ def test_certificates_expire_and_an_expired_one_loses_its_link(certs, capsys):
     ``rca certs status`` lists the expiry dates, soonest first."""
     from services.cli import main
     rows = {name: days for name, _, days in security.certificate_status(certs)}
-    assert 363 <= rows["planner"] <= 365 and 1823 <= rows["ca"] <= 1825
-    assert security.client_tls(certs, "user")["close_link_on_expiration"] is True
+    assert 363 <= rows["planner.wheelchair"] <= 365 and 1823 <= rows["ca"] <= 1825
+    assert security.client_tls(certs, "user", "wheelchair")["close_link_on_expiration"] is True
     assert security.router_tls(certs)["close_link_on_expiration"] is True
     assert main(["certs", "status", str(certs)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1].startswith("ca ") and len(lines) == len(rows)
+
+
+def test_two_vehicles_on_one_router_and_no_command_of_one_reaches_the_other(tmp_path):
+    """Vehicles ``a`` and ``b`` on one router: a's user cannot stop, release or send a goal
+    to b, nor a's planner drive it, by b's keys or by wildcards; a put on a wildcard is
+    refused even where it would reach a's own keys; a's identities cannot listen to b.
+    b's own user still reaches b (the control)."""
+    certs = tmp_path / "certs"
+    security.init_certs(certs, vehicle="a")
+    security.issue_certs(certs, "b")
+    assert security.router_vehicles(certs / "router") == ["a", "b"]
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = Bus(secure_config(certs, endpoint, "router"), "router", mode="router")
+
+    def session(who: str, vehicle: str):
+        cfg = secure_config(certs, endpoint).model_copy(update={"vehicle_id": vehicle})
+        return zenoh.open(zenoh_config(cfg, "client", who))
+
+    s = {(w, v): session(w, v) for w, v in (("user", "a"), ("planner", "a"), ("drivers", "a"),
+                                           ("user", "b"), ("drivers", "b"))}
+    heard: dict[str, list[tuple[str, bytes]]] = {"a": [], "b": [], "a listening to b": []}
+
+    def listen(who, vehicle, expr, into):
+        return s[(who, vehicle)].declare_subscriber(
+            expr, lambda x: heard[into].append((str(x.key_expr), x.payload.to_bytes())))
+
+    subs = [listen("drivers", "a", "rca/a/**", "a"), listen("drivers", "b", "rca/b/**", "b"),
+            listen("drivers", "a", "rca/b/**", "a listening to b")]
+    try:
+        for who, vehicle, key in (("user", "a", "rca/a/estop"), ("planner", "a", "rca/a/cmd_vel"),
+                                  ("user", "b", "rca/b/estop")):
+            pub = s[(who, vehicle)].declare_publisher(key)
+            assert wait_until(lambda p=pub: p.matching_status.matching, 10), key
+            pub.undeclare()
+        attacks = [("user", "rca/b/estop"), ("user", "rca/b/goal"), ("user", "rca/*/estop"),
+                   ("user", "rca/*/goal"), ("user", "rca/b/*"), ("user", "rca/**"),
+                   ("planner", "rca/b/cmd_vel"), ("planner", "rca/*/cmd_vel")]
+        for who, key in attacks:
+            s[(who, "a")].put(key, f"{who} of a".encode())
+        s[("user", "b")].put("rca/b/estop", b"b's own user")
+
+        def synced(who: str, key: str, marker: bytes) -> bool:
+            """Everything ``who`` of a sent before ``marker`` has been through the router."""
+            s[(who, "a")].put(key, marker)
+            return wait_until(lambda: (key, marker) in heard["a"], 5)
+
+        assert synced("user", "rca/a/estop", b"sync user") and \
+            synced("planner", "rca/a/cmd_vel", b"sync planner")
+        assert wait_until(lambda: ("rca/b/estop", b"b's own user") in heard["b"], 5)
+        assert synced("user", "rca/a/estop", b"after b's own")
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        for sess in s.values():
+            sess.close()
+        router.close()
+    assert heard["b"] == [("rca/b/estop", b"b's own user")]
+    assert [p for _, p in heard["a"]] == [b"sync user", b"sync planner", b"after b's own"]
+    assert heard["a listening to b"] == []

@@ -137,4 +137,4 @@ def test_rca_up_secure_checks_every_identity_it_will_start_before_starting(tmp_p
     from shared import security
     security.init_certs(tmp_path / "vehicle")                   # no sim certificate
     assert main(["up", "--secure", str(tmp_path / "vehicle"), "--duration", "1"]) == 2
-    assert "sim.pem" in capsys.readouterr().err
+    assert "no certificate and key of 'sim'" in capsys.readouterr().err
