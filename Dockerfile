@@ -8,6 +8,7 @@ COPY pyproject.toml README.md ./
 COPY shared ./shared
 COPY services ./services
 COPY training ./training
+COPY evaluation ./evaluation
 RUN pip install .
 
 COPY config ./config

@@ -128,3 +128,14 @@ def test_echo_without_router_fails_clearly():
     out = rca("echo", "goal", "--connect", "tcp/127.0.0.1:9", "--count", "1", timeout=60)
     assert out.returncode == 1 and "cannot reach the Zenoh router" in out.stdout
     assert "Traceback" not in out.stderr
+
+
+def test_the_image_carries_every_package_the_project_installs():
+    """``pip install .`` in the Dockerfile installs only the packages it copied in."""
+    import tomllib
+
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"]["find"]["include"]
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    for package in (p.rstrip("*") for p in include):
+        assert f"COPY {package} ./{package}\n" in dockerfile, package
