@@ -22,6 +22,8 @@ x-rca-service: &rca-service
   depends_on:
     - zenohd
   ipc: "service:zenohd"           # zenohd's /dev/shm: images go through shared memory
+  cap_add: [IPC_LOCK]             # zenoh locks its shared-memory pool's pages (the default
+                                  #   memlock limit, 8 MB, is below the 64 MB pool)
   environment:
     RCA_ZENOH_CONNECT: tls/zenohd:7448
     RCA_ZENOH_CERTS: /certs
@@ -37,6 +39,7 @@ services:
     # this host is handed over in shared memory, not copied through the router's sockets
     ipc: shareable
     shm_size: 512m
+    cap_add: [IPC_LOCK]
     volumes:
       - ./config:/app/config:ro
       - ./certs/router:/certs:ro

@@ -348,7 +348,7 @@ class Bus:
         self._count_lock = threading.Lock()
         self._latencies: deque[float] = deque(maxlen=_LATENCY_SAMPLES)
         self._handler_errors = 0
-        self._counter_sources: list[Callable[[], dict[str, int]]] = []
+        self._counter_sources: list[Callable[[], dict[str, int]]] = [self.shm_counters]
         self._newest_stamp = 0
         self._errors = RateLimitedLog(log)
         self._declared: list[Any] = []
@@ -391,6 +391,8 @@ class Bus:
             zenoh.CongestionControl.DROP, priority=PRIORITY[t.priority])
         pub = Publisher(self, name, model_of(name), zpub)
         self._publishers.append(pub)
+        if t.bulk and self.cfg.zenoh.shared_memory:
+            self._shm_pool()          # made, or found impossible, now: said once, at start
         return pub
 
     def _payload(self, parts: list) -> tuple[Any, int]:
@@ -410,22 +412,37 @@ class Bus:
                 return buf, size
         return b"".join(parts), size
 
-    def _shm_alloc(self, size: int) -> Any:
+    def _shm_pool(self) -> Any:
+        """This process's shared-memory pool, made at its first bulk publisher (False: none
+        could be made).  It says once which: on, or why not (in a container, zenoh needs to
+        lock the pool's pages: the IPC_LOCK capability, or a memlock limit above the pool)."""
         import zenoh.shm
 
         with self._shm_lock:
             if self._shm is None:
+                size = self.cfg.zenoh.shared_memory_pool
                 try:
-                    self._shm = zenoh.shm.ShmProvider.default_backend(
-                        self.cfg.zenoh.shared_memory_pool)
-                except zenoh.ZError as exc:     # no /dev/shm, or not that much of it
-                    log.warning("no shared memory pool (%s): large messages go through the "
-                                "socket", exc)
+                    self._shm = zenoh.shm.ShmProvider.default_backend(size)
+                    log.info("%s: shared memory pool on (%d MB)", self.service, size >> 20)
+                except zenoh.ZError as exc:     # no /dev/shm, not that much of it, no mlock
+                    log.warning("%s: no shared memory pool (%s): large messages go through "
+                                "the socket", self.service, exc)
                     self._shm = False
-            if self._shm is False:
-                return None
+            return self._shm
+
+    def shm_counters(self) -> dict[str, int]:
+        """``shm_pool``: 1 on, 0 not possible; absent where this process needs none."""
+        return {} if self._shm is None else {"shm_pool": int(self._shm is not False)}
+
+    def _shm_alloc(self, size: int) -> Any:
+        import zenoh.shm
+
+        pool = self._shm_pool()
+        if pool is False:
+            return None
+        with self._shm_lock:
             try:     # buffers the subscribers have let go of are reclaimed when it is full
-                return self._shm.alloc(size, zenoh.shm.GarbageCollect())
+                return pool.alloc(size, zenoh.shm.GarbageCollect())
             except zenoh.ZError as exc:         # full: the subscribers still hold them all
                 self._errors.warning("shm", f"shared memory pool: {exc}: {size} bytes go "
                                      f"as bytes")

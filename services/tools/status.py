@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     names = sorted(set(SERVICES) | alive | set(monitor.stats))
     print(f"{'service':<11} {'alive':<6} {'main key':<18} {'rate Hz':>8} {'p50 ms':>7} "
-          f"{'p99 ms':>7} {'errors':>6}  health")
+          f"{'p99 ms':>7} {'errors':>6} {'shm':>4}  health")
     for name in names:
         st = monitor.stats.get(name)
         key = MAIN_KEY.get(name) or ""
@@ -56,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
         p99 = f"{st.latency_p99_ms:.1f}" if st and st.latency_p99_ms is not None else "-"
         errors = st.handler_errors + sum(k.decode_errors + k.refused for k in st.keys.values()) \
             if st else 0
+        pool = st.counters.get("shm_pool") if st else None     # its shared-memory pool
+        shm = "-" if pool is None else "on" if pool else "OFF"
         print(f"{name:<11} {'yes' if name in alive else 'no':<6} {key:<18} "
-              f"{f'{rate:.1f}' if rate else '-':>8} {p50:>7} {p99:>7} {errors:>6}  "
+              f"{f'{rate:.1f}' if rate else '-':>8} {p50:>7} {p99:>7} {errors:>6} {shm:>4}  "
               f"{monitor.health(name, alive)}")
     if backend is not None:
         models = ", ".join(f"{k} {v}" for k, v in backend.model_ids.items())

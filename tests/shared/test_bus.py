@@ -404,6 +404,28 @@ def test_large_payloads_fall_back(endpoint, case, caplog):
             assert not any(seen)
 
 
+def test_a_process_says_at_its_first_bulk_publisher_whether_its_pool_is_on(endpoint, caplog):
+    """Its pool is made when it declares its first bulk publisher (at start), said once in
+    the log, and counted in its stats (``shm_pool``, what ``rca status`` shows); a process
+    with no bulk publisher needs none; a pool that cannot be made is said too, and 0."""
+    caplog.set_level("INFO", logger="rca.bus")
+    small = loopback_config(connect=endpoint)
+    small.zenoh.shared_memory_pool = 1 << 50          # no host has this much to lock
+    with Bus(loopback_config(listen=endpoint), "camera", stats=False) as camera, \
+            Bus(loopback_config(connect=endpoint), "quiet", stats=False) as quiet, \
+            Bus(small, "greedy", stats=False) as greedy:
+        quiet.publisher("goal")
+        assert "shm_pool" not in quiet.snapshot(1.0).counters
+        camera.publisher("sensors/camera/image")
+        assert camera.snapshot(1.0).counters["shm_pool"] == 1
+        assert "camera: shared memory pool on (64 MB)" in caplog.text
+        greedy.publisher("terrain/costmap")
+        assert greedy.snapshot(1.0).counters["shm_pool"] == 0
+        assert "greedy: no shared memory pool" in caplog.text
+        camera.publisher("terrain/costmap")                  # one pool per process, said once
+        assert caplog.text.count("camera: shared memory pool on") == 1
+
+
 def test_the_router_forwards_no_message_over_its_keys_limit(endpoint):
     """What the router drops: a put on a small key above max_message_bytes (stats, the
     estop...) and one on a bulk key above max_bulk_bytes; what it forwards: the messages
