@@ -12,7 +12,8 @@
 # Foxglove view with `--profile view` (published on the chair's 127.0.0.1:8765 only: reach it
 # through `ssh -L 8765:127.0.0.1:8765 chair`, then ws://127.0.0.1:8765; it connects as the
 # viewer and the app cannot publish).
-# (`rca ros2`, the ROS 2 / rmw_zenoh bridge, runs on the development bus only: see README.)
+# ROS 2 (rmw_zenoh) with `--profile ros2`: the bridge connects as `ros2`, the one identity
+# with rules on ROS domain 0's keys; a ROS machine's router joins with that certificate.
 # Tools on the host: rca status --certs certs/ --connect tls/127.0.0.1:7448
 
 x-rca-service: &rca-service
@@ -84,6 +85,14 @@ services:
       - ./certs/${RCA_VEHICLE_ID:-wheelchair}/sim:/certs:ro
     command: ["sim", "--scenario", "scene1_curb_ramp"]
     profiles: ["sim"]
+
+  ros2:
+    <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/ros2:/certs:ro
+    command: ["ros2", "--domain", "0"]
+    profiles: ["ros2"]
 
   view:
     <<: *rca-service

@@ -90,7 +90,8 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
         if mode == "router":
             conf.insert_json5("transport/link/tls", json.dumps(security.router_tls(z.certs)))
             vehicles = security.router_vehicles(z.certs) or [cfg.vehicle_id]
-            conf.insert_json5("access_control", json.dumps(security.acl(vehicles)))
+            conf.insert_json5("access_control",
+                              json.dumps(security.acl(vehicles, security.ros_domain())))
         else:
             who = z.identity or identity
             if who is None:

@@ -95,7 +95,7 @@ TOPICS: tuple[Topic, ...] = (
           bulk=True, writers=("terrain",), askers=("operator",)),
     Topic("goal", m.Goal, "pub", None,
           doc="goal point or heading",
-          sensor_time=False, writers=("user",)),
+          sensor_time=False, writers=("user", "ros2")),
     Topic("estop", m.EStop, "pub", None,
           doc="emergency stop",
           sensor_time=False, priority="real_time", writers=("user",)),

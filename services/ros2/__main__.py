@@ -9,8 +9,14 @@ and subscribing to ``/goal_pose`` (rviz's 2D Goal Pose, odom frame) which become
 in its config) and ``ros2 topic list`` shows them.  The wire format is rmw_zenoh's
 ``docs/design.md`` (``services/ros2/bridge.py``); it was checked against rosbags'
 CDR and type hashes and the design's examples, not against a live ROS 2 graph.
-Humble's rmw_zenoh (no type hashes) is not supported for its subscribers; a Humble
-publisher's ``/goal_pose`` is accepted.
+With ``--humble`` it publishes as Humble's rmw_zenoh does (no type hash in the keys and
+tokens); a Humble publisher's ``/goal_pose`` is accepted either way.
+
+On the secure bus (``--certs``, ``rca up --secure --ros2``) it connects as ``ros2``, the
+one identity with rules on the ROS domain's keys: connect the ROS machine's zenoh router
+with the ``ros2`` certificate, and nobody else sees the topics or can put ``/goal_pose``.
+A ``/goal_pose`` becomes a goal only when it deserialises as ``geometry_msgs/msg/PoseStamped``,
+is in ``odom`` (or ``map``, taken as odom) and finite; anything else is refused and counted.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
                         help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
     parser.add_argument("--node", default="rca", help="the node's name in the ROS graph")
+    parser.add_argument("--humble", action="store_true", help="publish as Humble's rmw_zenoh "
+                        "does: no type hash in the keys and liveliness tokens")
     add_bus_arguments(parser)
 
 
@@ -38,7 +46,7 @@ class Ros2Bridge:
     """Our keys -> ROS topics (CDR, attachment, liveliness); ``/goal_pose`` -> ``goal``.
     Converting runs on the bus's dispatcher, never in a Zenoh callback."""
 
-    def __init__(self, bus, domain: int, node: str):
+    def __init__(self, bus, domain: int, node: str, humble: bool = False):
         from services.ros2 import bridge as b
 
         self.bus, self.domain, self.node = bus, domain, node
@@ -53,10 +61,11 @@ class Ros2Bridge:
         for key, ros_topic, rostype, convert in b.PUBLISHED:
             ep = b.Endpoint(ros_topic, rostype, "MP", entity)
             gid = zid.encode()[:8].ljust(8, b"0") + entity.to_bytes(8, "little")
-            zpub = session.declare_publisher(b.topic_key(domain, ros_topic, rostype))
+            zpub = session.declare_publisher(b.topic_key(domain, ros_topic, rostype,
+                                                         humble=humble))
             self._pubs.setdefault(key, []).append((zpub, rostype, convert, gid))
             self._tokens.append(session.liveliness().declare_token(
-                b.endpoint_token(domain, zid, 0, node, ep)))
+                b.endpoint_token(domain, zid, 0, node, ep, humble)))
             entity += 1
         for key in self._pubs:
             bus.subscribe(key, lambda msg, key=key: self._publish(key, msg),
@@ -65,7 +74,7 @@ class Ros2Bridge:
         for ros_topic, (rostype, _ours) in b.SUBSCRIBED.items():
             ep = b.Endpoint(ros_topic, rostype, "MS", entity)
             self._tokens.append(session.liveliness().declare_token(
-                b.endpoint_token(domain, zid, 0, node, ep)))
+                b.endpoint_token(domain, zid, 0, node, ep, humble)))
             bus.subscribe_raw(b.topic_key(domain, ros_topic, rostype, hashed=False),
                               lambda key, payload, rostype=rostype: self._on_goal(payload,
                                                                                    rostype))
@@ -111,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     from shared.service import run_service
 
     def make(bus, cfg):
-        bridge = Ros2Bridge(bus, args.domain, args.node)
+        bridge = Ros2Bridge(bus, args.domain, args.node, args.humble)
         print(f"rca ros2: node /{args.node} on ROS domain {args.domain} (rmw_zenoh)", flush=True)
         return bridge
 

@@ -4,8 +4,8 @@ What rmw_zenoh's ``docs/design.md`` specifies and this module builds:
 
 - a topic's key: ``<domain>/<topic without its leading />/<pkg>::msg::dds_::<Type>_/<hash>``,
   the hash the RIHS01 hash of the type's description (``RIHS01_9c45…`` for
-  ``geometry_msgs/msg/Twist``); Humble's rmw_zenoh put ``TypeHashNotSupported`` there,
-  which the subscriptions here accept too (``*``);
+  ``geometry_msgs/msg/Twist``); Humble's rmw_zenoh puts ``TypeHashNotSupported`` there
+  (``rca ros2 --humble`` publishes so), which the subscriptions here accept too (``*``);
 - the payload: CDR with its 4-byte encapsulation header (``rosbags`` serialises it and
   gives the hashes: nothing here writes CDR by hand);
 - the attachment of every sample, 33 bytes: the sequence number (int64 LE), the source
@@ -41,14 +41,20 @@ def dds_name(rostype: str) -> str:
     return f"{pkg}::{kind}::dds_::{name}_"
 
 
-def type_hash(rostype: str) -> str:
-    return typestore().hash_rihs01(rostype)
+#: what Humble's rmw_zenoh puts where later ones put the type hash
+NO_HASH = "TypeHashNotSupported"
 
 
-def topic_key(domain: int, topic: str, rostype: str, hashed: bool = True) -> str:
-    """The key of a ROS topic's samples (``hashed=False``: any hash, for subscribing)."""
+def type_hash(rostype: str, humble: bool = False) -> str:
+    return NO_HASH if humble else typestore().hash_rihs01(rostype)
+
+
+def topic_key(domain: int, topic: str, rostype: str, hashed: bool = True,
+              humble: bool = False) -> str:
+    """The key of a ROS topic's samples (``hashed=False``: any hash, for subscribing;
+    ``humble``: Humble's, with no hash)."""
     return f"{domain}/{topic.strip('/')}/{dds_name(rostype)}/" + \
-        (type_hash(rostype) if hashed else "*")
+        (type_hash(rostype, humble) if hashed else "*")
 
 
 def mangle(name: str) -> str:
@@ -68,9 +74,10 @@ def node_token(domain: int, zid: str, node_id: int, node: str) -> str:
     return f"@ros2_lv/{domain}/{zid}/{node_id}/{node_id}/NN/%/%/{node}"
 
 
-def endpoint_token(domain: int, zid: str, node_id: int, node: str, ep: Endpoint) -> str:
+def endpoint_token(domain: int, zid: str, node_id: int, node: str, ep: Endpoint,
+                   humble: bool = False) -> str:
     return (f"@ros2_lv/{domain}/{zid}/{node_id}/{ep.entity}/{ep.kind}/%/%/{node}/"
-            f"{mangle(ep.topic)}/{dds_name(ep.rostype)}/{type_hash(ep.rostype)}/{QOS}")
+            f"{mangle(ep.topic)}/{dds_name(ep.rostype)}/{type_hash(ep.rostype, humble)}/{QOS}")
 
 
 def attachment(seq: int, stamp_ns: int, gid: bytes) -> bytes:

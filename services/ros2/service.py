@@ -3,7 +3,7 @@
 from shared.manifest import ServiceSpec
 
 SERVICE = ServiceSpec(
-    name="ros2", module="services.ros2.__main__", order=60, identity="",   # development bus
+    name="ros2", module="services.ros2.__main__", order=60,
     help="the stack on ROS 2's wire (rmw_zenoh), no ROS needed",
     reads=("terrain/costmap", "odom", "sensors/imu", "comfort", "sensors/camera/image",
            "cmd_vel"),          # services/ros2/bridge.py's PUBLISHED (a test keeps them equal)

@@ -61,6 +61,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                     help="do not check that the files exist (a container's mount)")
     rc.add_argument("--vehicle", action="append", dest="vehicles", metavar="ID",
                     help="a vehicle the rules cover, repeatable (default: those DIR lists)")
+    rc.add_argument("--ros-domain", type=int, default=0, help="the ROS 2 domain whose keys the "
+                    "ros2 identity alone may use (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         if args.op == "status":
             return _status(args.dir)
         text = router_config_text(args.dir, args.listen or [SECURE_ROUTER],
-                                  check=not args.unchecked, vehicles=args.vehicles)
+                                  check=not args.unchecked, vehicles=args.vehicles,
+                                  ros_domain=args.ros_domain)
     except SecurityError as exc:
         print(f"rca certs: {exc}", file=sys.stderr)
         return 2

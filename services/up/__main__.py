@@ -67,8 +67,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="also serve the stack live to Foxglove (rca view, default port "
                         "8765)")
     parser.add_argument("--ros2", nargs="?", const=0, type=int, metavar="DOMAIN",
-                        help="also put the stack on ROS 2's wire (rca ros2, default domain 0; "
-                        "the development bus only)")
+                        help="also put the stack on ROS 2's wire (rca ros2, default domain 0)")
     parser.add_argument("--log-level", default="WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
@@ -312,9 +311,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(args.config)
         scene = None if args.no_sim else scenarios.load(args.scenario)
-        if args.secure and args.ros2 is not None:
-            raise ValueError("--ros2 runs on the development bus only: the secure bus's "
-                             "access rules do not cover ROS 2's keys yet")
         if args.secure:     # every identity this run uses, before anything starts
             from shared.manifest import services
             from shared.security import identity_files

@@ -141,3 +141,92 @@ def test_the_confidence_layer_goes_out_as_its_own_occupancy_grid():
     assert list(np.asarray(b.confidence_grid(cm).data)) == [95, -1, 10, 50]
     assert list(np.asarray(b.occupancy_grid(cm).data)) == [20, -1, 90, 50]
     assert b.confidence_grid(cm.model_copy(update={"confidence": None})) is None
+
+
+def _rviz_goal(x: float, y: float) -> bytes:
+    t = b.typestore().types
+    pose = t["geometry_msgs/msg/PoseStamped"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+            sec=1, nanosec=0), frame_id="odom"),
+        pose=t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+    return b.serialize(pose, "geometry_msgs/msg/PoseStamped")
+
+
+def test_on_the_secure_bus_only_the_ros2_identity_sees_the_topics_and_puts_goal_pose(tmp_path):
+    """The bridge on a TLS router with the generated rules: a ROS peer with the ``ros2``
+    certificate sees ``/rca/costmap`` and its ``/goal_pose`` becomes the goal; a ``user``
+    sees no ROS topic, and its ``/goal_pose`` reaches nobody (its own ``goal`` does)."""
+    import zenoh
+
+    from shared import security
+    from shared.bus import zenoh_config
+
+    certs = tmp_path / "certs"
+    security.init_certs(certs)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+
+    def cfg(listen: bool = False):
+        c = loopback_config(connect=None if listen else endpoint,
+                            listen=endpoint if listen else None,
+                            mode="router" if listen else "client")
+        c.zenoh.certs = str(certs)
+        return c
+
+    with Bus(cfg(listen=True), "router", mode="router"):
+        bridge = subprocess.Popen(RCA + ["ros2", "--connect", endpoint, "--certs",
+                                         str(certs / "wheelchair" / "ros2")],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  cwd=ROOT)
+        peer = zenoh.open(zenoh_config(cfg(), "client", "ros2"))
+        stranger = zenoh.open(zenoh_config(cfg(), "client", "user"))
+        try:
+            read_until(bridge.stdout, "rca ros2: node /rca")
+            grids: dict[str, list] = {"ros2": [], "user": []}
+            subs = [s.declare_subscriber("0/rca/costmap/**",
+                                         lambda x, who=who: grids[who].append(x))
+                    for who, s in (("ros2", peer), ("user", stranger))]
+            with Bus(cfg(), "terrain", stats=False) as terrain, \
+                    Bus(cfg(), "planner", stats=False) as planner, \
+                    Bus(cfg(), "user", stats=False) as user:
+                goals: list[m.Goal] = []
+                planner.subscribe("goal", goals.append)
+                cost_pub = terrain.publisher("terrain/costmap")
+                stamps: list[int] = []
+
+                def costmap() -> bool:
+                    stamps.append(len(stamps) + 1_000_000_000)
+                    cost_pub.put(m.Costmap(header=m.Header(stamp=stamps[-1],
+                                                           frame_id="base_link"),
+                                           resolution=0.1, origin_x=0.0, origin_y=-4.0,
+                                           cost=np.full((8, 8), 0.5, np.float32),
+                                           backend="rca"))
+                    return len(grids["ros2"]) >= 3
+
+                assert wait_until(costmap, 20), "the ROS peer sees no /rca/costmap"
+                key = b.topic_key(0, "/goal_pose", "geometry_msgs/msg/PoseStamped")
+                stranger.put(key, _rviz_goal(5.0, 5.0))            # refused at the router
+                sync = user.publisher("goal")           # the user's own goal, on its link
+                assert wait_until(lambda: sync.matched, 10)
+                sync.put(m.Goal(header=m.Header(stamp=stamps[-1]), point=m.Point2D(x=99, y=0)))
+                assert wait_until(lambda: len(goals) == 1, 10)
+                peer.put(key, _rviz_goal(12.0, -3.0))
+                assert wait_until(lambda: len(goals) == 2, 10), "the peer's /goal_pose is lost"
+            for sub in subs:
+                sub.undeclare()
+        finally:
+            peer.close()
+            stranger.close()
+            bridge.terminate()
+            bridge.wait(timeout=20)
+    assert [(g.point.x, g.point.y) for g in goals] == [(99.0, 0.0), (12.0, -3.0)]
+    assert grids["user"] == []
+
+
+def test_humble_keys_and_tokens_carry_no_type_hash():
+    ep = b.Endpoint("/rca/costmap", "nav_msgs/msg/OccupancyGrid", "MP", 1)
+    assert b.topic_key(0, "/rca/costmap", "nav_msgs/msg/OccupancyGrid", humble=True) == \
+        "0/rca/costmap/nav_msgs::msg::dds_::OccupancyGrid_/TypeHashNotSupported"
+    assert "::OccupancyGrid_/TypeHashNotSupported/" in b.endpoint_token(0, "z", 0, "rca", ep, True)
+    assert "::OccupancyGrid_/RIHS01_" in b.endpoint_token(0, "z", 0, "rca", ep)
