@@ -89,9 +89,10 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
     if z.certs:
         if mode == "router":
             conf.insert_json5("transport/link/tls", json.dumps(security.router_tls(z.certs)))
-            vehicles = security.router_vehicles(z.certs) or [cfg.vehicle_id]
-            conf.insert_json5("access_control",
-                              json.dumps(security.acl(vehicles, security.ros_domain())))
+            names = security.router_names(z.certs) or None    # None: no registry, defaults
+            vehicles = sorted(names) if names else [cfg.vehicle_id]
+            conf.insert_json5("access_control", json.dumps(
+                security.acl(vehicles, security.ros_domain(), names)))
         else:
             who = z.identity or identity
             if who is None:

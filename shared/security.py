@@ -44,9 +44,12 @@ class SecurityError(ValueError):
     """A certificate directory that cannot be used (missing files, unknown identity)."""
 
 
-def common_name(identity: str, vehicle: str | None = None) -> str:
-    """``<identity>.<vehicle>.rca``; the router, which serves every vehicle, ``router.rca``."""
-    return f"{identity}.{vehicle}{CN_SUFFIX}" if vehicle else identity + CN_SUFFIX
+def common_name(identity: str, vehicle: str | None = None, generation: int = 1) -> str:
+    """``<identity>.<vehicle>.rca`` (``<identity>.<vehicle>.g<N>.rca`` when issued again after
+    a revocation); the router, which serves every vehicle, ``router.rca``."""
+    if not vehicle:
+        return identity + CN_SUFFIX
+    return f"{identity}.{vehicle}" + (f".g{generation}" if generation > 1 else "") + CN_SUFFIX
 
 
 # --- certificates ---------------------------------------------------------------------------
@@ -57,8 +60,9 @@ SIM_IDENTITY = "sim"
 
 
 CA_FOLDER, ROUTER = "ca", "router"
-#: in the router's folder: the vehicles its access rules cover (``issue_certs`` adds each)
-VEHICLES_FILE = "vehicles.json"
+#: in the router's folder: every common name issued per vehicle and identity, and the revoked
+#: ones; the router's access rules cover the issued names that are not revoked
+REGISTRY_FILE = "certificates.json"
 
 
 def _private_folder(path: Path) -> Path:
@@ -169,7 +173,7 @@ def init_certs(directory: str | Path, hosts: tuple[str, ...] = (), force: bool =
     router = out / ROUTER
     written += _issue(ca, router, ROUTER, common_name(ROUTER),
                       tuple(dict.fromkeys((*ROUTER_HOSTS, *hosts))))
-    (router / VEHICLES_FILE).unlink(missing_ok=True)
+    _save_registry(router, {"issued": {}, "revoked": []})
     return written + issue_certs(out, vehicle, sim=sim)
 
 
@@ -192,21 +196,57 @@ def issue_certs(directory: str | Path, vehicle: str, names: tuple[str, ...] = ()
     if unknown:
         raise SecurityError(f"no vehicle identity {', '.join(unknown)}: one of "
                             f"{', '.join(i for i in IDENTITIES if i != ROUTER)}")
+    registry = _registry(out / ROUTER)
     written: list[Path] = []
     for identity in wanted:
-        written += _issue(ca, _private_folder(out / vehicle) / identity, identity,
-                          common_name(identity, vehicle))
-    listed = out / ROUTER / VEHICLES_FILE
-    vehicles = json.loads(listed.read_text()) if listed.is_file() else []
-    listed.write_text(json.dumps(sorted({*vehicles, vehicle})) + "\n")
+        issued = registry["issued"].setdefault(vehicle, {}).setdefault(identity, [])
+        live = [n for n in issued if n not in registry["revoked"]]
+        cn = live[-1] if live else common_name(identity, vehicle, len(issued) + 1)
+        if cn not in issued:
+            issued.append(cn)
+        written += _issue(ca, _private_folder(out / vehicle) / identity, identity, cn)
+    _save_registry(out / ROUTER, registry)
     return written
 
 
-def router_vehicles(directory: str | Path) -> list[str]:
-    """The vehicles the router's rules cover: ``vehicles.json`` in its folder."""
+def revoke_certs(directory: str | Path, vehicle: str, names: tuple[str, ...]) -> list[str]:
+    """Revoke identities of ``vehicle``: their common names leave the router's rules (a
+    router applies them when it starts) and their folders, keys included, are removed.
+    Issued again, an identity gets a new common name (``.g2``), so the old key stays out.
+    Returns the revoked common names."""
+    import shutil
+
+    out = Path(directory)
+    registry = _registry(out / ROUTER)
+    issued = registry["issued"].get(vehicle, {})
+    unknown = [n for n in names if n not in issued]
+    if unknown:
+        raise SecurityError(f"no certificate of {', '.join(unknown)} was issued for {vehicle} "
+                            f"in {out}")
+    revoked = [cn for n in names for cn in issued[n] if cn not in registry["revoked"]]
+    registry["revoked"] += revoked
+    _save_registry(out / ROUTER, registry)
+    for n in names:
+        shutil.rmtree(out / vehicle / n, ignore_errors=True)
+    return revoked
+
+
+def _registry(router: Path) -> dict:
+    path = router / REGISTRY_FILE
+    return json.loads(path.read_text()) if path.is_file() else {"issued": {}, "revoked": []}
+
+
+def _save_registry(router: Path, registry: dict) -> None:
+    (router / REGISTRY_FILE).write_text(json.dumps(registry, indent=1, sort_keys=True) + "\n")
+
+
+def router_names(directory: str | Path) -> dict[str, dict[str, list[str]]]:
+    """vehicle -> identity -> the common names the router's rules admit (issued, not
+    revoked), from the registry in the router's folder (empty: none there)."""
     _, cert, _ = identity_files(directory, ROUTER)
-    listed = cert.parent / VEHICLES_FILE
-    return json.loads(listed.read_text()) if listed.is_file() else []
+    registry = _registry(cert.parent)
+    return {v: {i: [n for n in cns if n not in registry["revoked"]] for i, cns in ids.items()}
+            for v, ids in registry["issued"].items()}
 
 
 def identity_files(directory: str | Path, identity: str, vehicle: str | None = None
@@ -281,7 +321,8 @@ def ros_domain() -> int:
     return int(os.environ.get("ROS_DOMAIN_ID", "0"))
 
 
-def acl(vehicles: list[str], ros_domain: int = 0) -> dict[str, Any]:
+def acl(vehicles: list[str], ros_domain: int = 0,
+        names: dict[str, dict[str, list[str]]] | None = None) -> dict[str, Any]:
     """The router's ``access_control``, from the key table (deny unless a rule allows).
 
     Every rule names one vehicle's keys exactly (``rca/<vehicle>/estop``), and each
@@ -292,7 +333,9 @@ def acl(vehicles: list[str], ros_domain: int = 0) -> dict[str, Any]:
     ROS 2's keys (rmw_zenoh: ``<domain>/<topic>/<type>/<hash>`` and the graph's
     ``@ros2_lv/<domain>/...`` tokens) belong to the ``ros2`` identity alone: it may put,
     subscribe, declare tokens there and be delivered them; nobody else has a rule there, so
-    only it sees ``/rca/costmap`` and only it can put ``/goal_pose``."""
+    only it sees ``/rca/costmap`` and only it can put ``/goal_pose``.  ``names``: the common
+    names each vehicle's identities are admitted by (default each one's first, as issued;
+    a revoked identity has none, so it may do nothing)."""
     rules: list[dict[str, Any]] = []
     subjects, policies = [], []
 
@@ -338,7 +381,11 @@ def acl(vehicles: list[str], ros_domain: int = 0) -> dict[str, Any]:
                         ("ask", "ingress", ["query"], asks)) if names]
             if identity == ROS2_IDENTITY:
                 mine += ros_rules
-            subjects.append({"id": who, "cert_common_names": [common_name(identity, vehicle)]})
+            cns = [common_name(identity, vehicle)] if names is None else \
+                names.get(vehicle, {}).get(identity, [])
+            if not cns:
+                continue                     # never issued, or revoked: no rule admits it
+            subjects.append({"id": who, "cert_common_names": cns})
             policies.append({"id": who, "rules": [*reads[vehicle], *mine], "subjects": [who]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
@@ -369,17 +416,19 @@ def router_config(directory: str | Path, listen: list[str], check: bool = True,
     """A whole zenohd config: TLS with mTLS on ``listen``, the access rules for ``vehicles``
     (default: those the router's folder lists), the message limits of the key table, no
     scouting, shared memory passed on between clients of this host."""
+    names = router_names(directory) if check else None
     if vehicles is None:
-        vehicles = router_vehicles(directory)
+        vehicles = sorted(names or {})
     if not vehicles:
-        raise SecurityError(f"no vehicle for the router's rules: none listed in {directory} "
+        raise SecurityError(f"no vehicle for the router's rules: none issued in {directory} "
                             f"(rca certs issue DIR --vehicle ID), and none given")
     return {"mode": "router", "listen": {"endpoints": listen},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"link": {"tls": router_tls(directory, check),
                                    "rx": {"max_message_size": largest_message()}},
                           "shared_memory": {"enabled": True}},
-            "access_control": acl(vehicles, ros_domain), "low_pass_filter": low_pass_filter()}
+            "access_control": acl(vehicles, ros_domain, names or None),
+            "low_pass_filter": low_pass_filter()}
 
 
 def router_config_text(directory: str | Path, listen: list[str], check: bool = True,

@@ -6,6 +6,7 @@ secure bus; ``rca certs issue DIR --vehicle ID``: another vehicle's (or one iden
                                                 #   vehicle), certs/router/, certs/wheelchair/NAME/
     rca certs init certs/ --sim                 # ...and the simulator's, for a simulation stack
     rca certs issue certs/ --vehicle chair2     # a second vehicle on the same router
+    rca certs revoke certs/ user --vehicle wheelchair   # a lost key: out of the rules
     rca certs status certs/                     # each certificate's expiry, soonest first
     rca certs router-config certs/router --out certs/router.json5
     zenohd -c certs/router.json5                # or: rca router --certs certs/router
@@ -26,6 +27,7 @@ from shared.security import (
     certificate_status,
     init_certs,
     issue_certs,
+    revoke_certs,
     router_config_text,
 )
 
@@ -51,6 +53,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                        help="identities (default: every one a vehicle has)")
     issue.add_argument("--vehicle", required=True, help="the vehicle id")
     issue.add_argument("--sim", action="store_true", help="with the simulator's identity")
+    revoke = sub.add_parser("revoke", help="take identities out of the router's rules (a lost "
+                            "or stolen key) and remove their folders")
+    revoke.add_argument("dir")
+    revoke.add_argument("names", nargs="+", metavar="NAME")
+    revoke.add_argument("--vehicle", required=True, help="the vehicle id")
     st = sub.add_parser("status", help="each certificate's expiry date, soonest first")
     st.add_argument("dir")
     rc = sub.add_parser("router-config", help="print or write the router's zenohd config")
@@ -80,6 +87,13 @@ def run(args: argparse.Namespace) -> int:
             if args.op == "issue":
                 print(f"rca certs: the router's rules now cover {args.vehicle}: regenerate its "
                       f"config (rca certs router-config) or restart rca router")
+            return 0
+        if args.op == "revoke":
+            gone = revoke_certs(args.dir, args.vehicle, tuple(args.names))
+            print(f"rca certs: revoked {', '.join(gone) or 'nothing new'}; a router applies it "
+                  f"when it starts: restart rca router (rca up starts one per run), or "
+                  f"regenerate zenohd's config (rca certs router-config) and restart zenohd; "
+                  f"the services reconnect by themselves")
             return 0
         if args.op == "status":
             return _status(args.dir)

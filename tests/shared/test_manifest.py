@@ -102,5 +102,5 @@ def test_rca_up_secure_hands_each_process_its_own_certificate_folder_only(tmp_pa
     for name, folder in given.items():
         identity = "router" if name == "router" else service(name).certificate
         files = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
-        assert files - {security.VEHICLES_FILE} == {"ca.pem", f"{identity}.pem",
+        assert files - {security.REGISTRY_FILE} == {"ca.pem", f"{identity}.pem",
                                                     f"{identity}.key"}, name

@@ -170,7 +170,7 @@ def test_init_refuses_to_replace_a_ca_and_gives_each_key_a_folder_of_its_own(cer
         security.init_certs(certs)
     for who in IDENTITIES:
         folder = certs / "router" if who == "router" else certs / "wheelchair" / who
-        assert sorted(p.name for p in folder.iterdir() if p.suffix != ".json") == \
+        assert sorted(p.name for p in folder.iterdir() if p.name != security.REGISTRY_FILE) == \
             sorted(["ca.pem", f"{who}.pem", f"{who}.key"])
         cert = x509.load_pem_x509_certificate((folder / f"{who}.pem").read_bytes())
         assert cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value == \
@@ -250,7 +250,7 @@ def test_two_vehicles_on_one_router_and_no_command_of_one_reaches_the_other(tmp_
     certs = tmp_path / "certs"
     security.init_certs(certs, vehicle="a")
     security.issue_certs(certs, "b")
-    assert security.router_vehicles(certs / "router") == ["a", "b"]
+    assert sorted(security.router_names(certs / "router")) == ["a", "b"]
     endpoint = f"tls/127.0.0.1:{free_port()}"
     router = Bus(secure_config(certs, endpoint, "router"), "router", mode="router")
 
@@ -299,3 +299,50 @@ def test_two_vehicles_on_one_router_and_no_command_of_one_reaches_the_other(tmp_
     assert heard["b"] == [("rca/b/estop", b"b's own user")]
     assert [p for _, p in heard["a"]] == [b"sync user", b"sync planner", b"after b's own"]
     assert heard["a listening to b"] == []
+
+
+def test_a_revoked_identity_may_do_nothing_and_one_issued_again_gets_a_new_name(tmp_path):
+    """``rca certs revoke``: the identity's name leaves the rules of a router started after;
+    a copy of its old key connects but no put of it arrives.  Issued again, it has a new
+    common name, which the rules admit, and the old key stays out."""
+    import shutil
+
+    from services.cli import main
+
+    certs = tmp_path / "certs"
+    security.init_certs(certs)
+    old_user = tmp_path / "old-user"
+    shutil.copytree(certs / "wheelchair" / "user", old_user)
+    assert main(["certs", "revoke", str(certs), "user", "--vehicle", "wheelchair"]) == 0
+    assert not (certs / "wheelchair" / "user").exists()
+    security.issue_certs(certs, "wheelchair", ("user",))
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+
+    def session(folder, who="user"):
+        cfg = secure_config(folder, endpoint)
+        return zenoh.open(zenoh_config(cfg, "client", who))
+
+    router = Bus(secure_config(certs, endpoint, "router"), "router", mode="router")
+    heard: list[bytes] = []
+    planner = session(certs, "planner")
+    old, new = session(old_user), session(certs)
+    sub = planner.declare_subscriber("rca/wheelchair/goal", lambda s: heard.append(
+        s.payload.to_bytes()))
+    try:
+        pub = new.declare_publisher("rca/wheelchair/goal")
+        assert wait_until(lambda: pub.matching_status.matching, 10)
+        old.put("rca/wheelchair/goal", b"old key")
+        old.put("rca/wheelchair/stats/user", b"old key")
+        pub.put(b"new key")
+        assert wait_until(lambda: b"new key" in heard, 5)
+        old.put("rca/wheelchair/goal", b"old key, later")
+        pub.put(b"new key, later")                # after the old one's on their links
+        assert wait_until(lambda: b"new key, later" in heard, 5)
+    finally:
+        sub.undeclare()
+        for s in (planner, old, new):
+            s.close()
+        router.close()
+    assert heard == [b"new key", b"new key, later"]
+    names = security.router_names(certs / "router")["wheelchair"]["user"]
+    assert names == ["user.wheelchair.g2.rca"]
