@@ -102,6 +102,7 @@ def test_compose_services_run_real_rca_commands():
         command_parser(command[0]).parse_args(command[1:])   # its flags parse
 
 
+@pytest.mark.integration            # the router and rca echo as their own processes
 def test_echo_prints_messages_from_the_bus(endpoint):
     router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
                                endpoint], stderr=subprocess.DEVNULL, cwd=ROOT)

@@ -210,6 +210,7 @@ def test_slower_on_costlier_ground():
     assert speed(0.8) < 0.6 * speed(0.05)
 
 
+@pytest.mark.slow                   # 40 s of driving, simulated
 def test_the_speed_law_holds_the_expected_ride_to_its_target():
     """On uniform ground it settles where cost x full scale x (v / ride_speed)^n is the
     target; ground that rides below the target at ride_speed gets max_speed."""
@@ -225,6 +226,7 @@ def test_the_speed_law_holds_the_expected_ride_to_its_target():
         assert felt == pytest.approx(s.ride_target, rel=0.02)
 
 
+@pytest.mark.slow                   # two drives, simulated
 def test_unfamiliar_ground_is_driven_as_ground_of_unknown_cost():
     """Smooth-looking ground (0.1) the model does not know (confidence 0.2): the speed law
     reads it as unknown_cost; familiar ground of the same cost gets full speed."""

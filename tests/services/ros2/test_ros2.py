@@ -57,6 +57,7 @@ def test_costmap_to_occupancy_grid_keeps_cells_unknowns_and_origin():
     assert cells[2, 5] == 0 and cells[40, 70] == 73 and cells[0, 0] == -1
 
 
+@pytest.mark.integration            # the router and the bridge as their own processes
 def test_a_ros_peer_sees_the_node_the_costmap_and_odom_and_its_goal_reaches_the_planner():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL,
@@ -154,6 +155,7 @@ def _rviz_goal(x: float, y: float) -> bytes:
     return b.serialize(pose, "geometry_msgs/msg/PoseStamped")
 
 
+@pytest.mark.integration            # the bridge as its own process
 def test_on_the_secure_bus_only_the_ros2_identity_sees_the_topics_and_puts_goal_pose(tmp_path):
     """The bridge on a TLS router with the generated rules: a ROS peer with the ``ros2``
     certificate sees ``/rca/costmap`` and its ``/goal_pose`` becomes the goal; a ``user``
