@@ -1,7 +1,7 @@
 """``rca eval``: the paper's closed-loop experiment in simulation (scenes x backends x runs).
 
 Each run drives a scenario's goals with the stack's own cores in lock-step
-(``services.planner.closed_loop.drive``: sim -> estimator -> terrain -> planner),
+(``services.stack.closed_loop.drive``: sim -> estimator -> terrain -> planner),
 deterministic for its seed, or through the real processes (``--transport
 zenoh``).  Per run: PMI per axis (``shared.comfort``), success, time, path length
 over the straight line, clearance to obstacles, terrain shares, peak commanded

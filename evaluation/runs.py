@@ -1,5 +1,5 @@
 """The runs: one scenario driven by one backend for one seed, in lock-step with the stack's own
-cores (``services.planner.closed_loop.drive``) or through the real processes (``--transport
+cores (``services.stack.closed_loop.drive``) or through the real processes (``--transport
 zenoh``), and what each run measured (:class:`RunResult`)."""
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
                  record: Path | None = None, video: Path | None = None) -> RunResult:
     """One run in lock-step with every core built from ``cfg``; ``record``: an MCAP file of
     every message, as the recorder would write it; ``video``: an MP4 of the run."""
-    from services.planner.closed_loop import drive
+    from services.stack.closed_loop import drive
 
     sinks = []
     writer = film = None

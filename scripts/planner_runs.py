@@ -16,10 +16,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from evaluation.figures import colour  # noqa: E402
-from services.planner.closed_loop import drive  # noqa: E402
 from services.sim import scenario as scenarios  # noqa: E402
 from services.sim.core import SimCore  # noqa: E402
 from services.sim.snapshot import top_down  # noqa: E402
+from services.stack.closed_loop import drive  # noqa: E402
 from shared.comfort import session_pmi  # noqa: E402
 from shared.config import load_config  # noqa: E402
 

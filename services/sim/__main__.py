@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         from tqdm import tqdm
 
-        from services.sim.offline import record
+        from services.stack.offline import record
         total = args.duration or None
         try:
             with tqdm(total=total, unit="sim s", desc=f"recording {args.scenario}") as bar:

@@ -10,9 +10,9 @@ from evaluation.runs import AXES, RunResult, command_peaks, path_length, result_
 from evaluation.statistics import paired, summarise, targets
 from evaluation.study import spearman_table
 from services.cli import main
-from services.planner.closed_loop import drive
 from services.sim import scenario as scenarios
 from services.sim.core import wheel_share
+from services.stack.closed_loop import drive
 from services.terrain.backends import backend_names
 from shared import messages as m
 from shared.codec import decode

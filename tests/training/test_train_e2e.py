@@ -11,7 +11,7 @@ import pytest
 from services.cli import main
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
-from services.sim.offline import record
+from services.stack.offline import record
 from shared import messages as m
 from shared.codec import encode
 from shared.config import load_config

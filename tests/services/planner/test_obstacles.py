@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.planner.closed_loop import drive
 from services.sim import scenario as scenarios
+from services.stack.closed_loop import drive
 from services.terrain.backends import backend_names
 
 pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only

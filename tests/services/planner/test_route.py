@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from services.planner.closed_loop import drive
 from services.planner.config import PlannerSettings
 from services.planner.core import PlannerCore
 from services.planner.route import RouteMemory
 from services.sim import scenario as scenarios
+from services.stack.closed_loop import drive
 from shared import messages as m
 
 CLEAR = PlannerSettings().vehicle_width / 2 + PlannerSettings().margin
