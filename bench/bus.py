@@ -99,7 +99,7 @@ def receive(args) -> None:
             def on_sample(sample):
                 payload = sample.payload.to_bytes()
                 record(int.from_bytes(payload[:8], "little"))
-            bus._declared.append(bus.session.declare_subscriber(bus.keys[name], on_sample))
+            bus.declare_raw_subscriber(bus.keys[name], on_sample)
         print("ready", flush=True)
         done.wait(timeout=args.timeout)
         time.sleep(0.05)

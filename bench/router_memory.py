@@ -40,7 +40,7 @@ def memory_mb(pid: int) -> tuple[float, float]:
 
 SENDER = """
 import sys, time, zenoh
-from shared.bus import zenoh_config
+from shared.transport import zenoh_config
 from tests.conftest import loopback_config
 cfg = loopback_config(connect=sys.argv[1], mode="client")
 cfg.zenoh.certs = sys.argv[2]

@@ -123,7 +123,7 @@ class CoreNode:
 
     def __init__(self, bus, core: Core,
                  deliver: Callable[[str, Callable, Any], None] | None = None):
-        from shared.bus import RateLimitedLog
+        from shared.logs import RateLimitedLog
 
         self.bus, self.core = bus, core
         self._pubs = {model: bus.publisher(key) for model, key in output_keys([core]).items()}

@@ -24,9 +24,10 @@ from collections import deque
 from services.recorder.config import RecorderSettings
 from services.recorder.core import RecorderCore, session_metadata
 from shared import messages as m
-from shared.bus import Bus, RateLimitedLog, RequestError
+from shared.bus import Bus, RequestError
 from shared.config import VehicleConfig
 from shared.keys import OWN, TOPICS
+from shared.logs import RateLimitedLog
 
 log = logging.getLogger("rca.recorder")
 

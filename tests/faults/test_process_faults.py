@@ -16,8 +16,9 @@ import zenoh
 
 from shared import messages as m
 from shared import security
-from shared.bus import Bus, RequestError, zenoh_config
+from shared.bus import Bus, RequestError
 from shared.mcapio import read
+from shared.transport import zenoh_config
 from tests.conftest import free_port, loopback_config, read_until, wait_until
 from tests.faults.conftest import path_length, xy
 from tests.stack import ROOT, SCENE, Up

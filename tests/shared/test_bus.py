@@ -314,7 +314,7 @@ def test_oversized_payloads_are_refused_before_queueing(bus_pair):
 
 
 def test_sensor_clock_refuses_stamps_far_off_and_recovers_from_a_jump():
-    from shared.bus import SensorClock
+    from shared.sensor_clock import SensorClock
 
     clock = SensorClock(max_off_s=1.0, confirm_s=1.0, max_rate=10.0)
     s = 1_000_000_000
@@ -354,9 +354,8 @@ def image_link(endpoint, router: dict, sender: dict, receiver: dict):
             buses.append(Bus(c, name, mode="router" if name == "router" else None, stats=False))
         _, pub_bus, sub_bus = buses
         seen, typed = [], []
-        sub_bus._declared.append(sub_bus.session.declare_subscriber(
-            sub_bus.keys["sensors/camera/image"],
-            lambda s: seen.append(s.payload.as_shm() is not None)))
+        sub_bus.declare_raw_subscriber(sub_bus.keys["sensors/camera/image"],
+                                       lambda s: seen.append(s.payload.as_shm() is not None))
         sub_bus.subscribe("sensors/camera/image", typed.append)
         pub = pub_bus.publisher("sensors/camera/image", block=True)
         assert wait_until(lambda: pub.matched, 5)

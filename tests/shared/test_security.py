@@ -11,8 +11,9 @@ import pytest
 import zenoh
 
 from shared import security
-from shared.bus import Bus, zenoh_config
+from shared.bus import Bus
 from shared.keys import IDENTITIES, OWN, TOPICS
+from shared.transport import zenoh_config
 from tests.conftest import free_port, loopback_config, wait_until
 
 CLIENTS = [i for i in IDENTITIES if i != "router"]

@@ -163,7 +163,7 @@ def test_on_the_secure_bus_only_the_ros2_identity_sees_the_topics_and_puts_goal_
     import zenoh
 
     from shared import security
-    from shared.bus import zenoh_config
+    from shared.transport import zenoh_config
 
     certs = tmp_path / "certs"
     security.init_certs(certs)

@@ -1,0 +1,77 @@
+"""Zenoh sessions from the vehicle config: the mode, the endpoints, the message limits of the
+key table, TLS and the access rules of the secure bus, and the retrying open."""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+
+import zenoh
+
+from shared.config import VehicleConfig
+
+log = logging.getLogger("rca.bus")
+
+PRIORITY = {"real_time": zenoh.Priority.REAL_TIME, "data_high": zenoh.Priority.DATA_HIGH,
+            "data": zenoh.Priority.DATA}
+
+
+def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
+                 identity: str | None = None) -> zenoh.Config:
+    """The session config; with ``[zenoh] certs`` every link is TLS with ``identity``'s
+    certificate, and a router requires client certificates and applies the access rules."""
+    from shared import security
+
+    z = cfg.zenoh
+    mode = mode or z.mode
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("connect/endpoints", json.dumps([] if mode == "router" else z.connect))
+    conf.insert_json5("listen/endpoints", json.dumps(z.listen))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(z.shared_memory))
+    # nobody reassembles a message larger than the key table allows; a router forwards
+    # nothing large on the small keys (docs/reliability.md)
+    conf.insert_json5("transport/link/rx/max_message_size",
+                      json.dumps(security.largest_message(cfg.limits)))
+    if mode == "router":
+        conf.insert_json5("low_pass_filter", json.dumps(security.low_pass_filter(cfg.limits)))
+    if z.certs:
+        if mode == "router":
+            conf.insert_json5("transport/link/tls", json.dumps(security.router_tls(z.certs)))
+            names = security.router_names(z.certs) or None    # None: no registry, defaults
+            vehicles = sorted(names) if names else [cfg.vehicle_id]
+            conf.insert_json5("access_control", json.dumps(
+                security.acl(vehicles, security.ros_domain(), names)))
+        else:
+            who = z.identity or identity
+            if who is None:
+                raise security.SecurityError("a secure bus needs an identity ([zenoh] identity)")
+            conf.insert_json5("transport/link/tls",
+                              json.dumps(security.client_tls(z.certs, who, cfg.vehicle_id)))
+    return conf
+
+
+def open_session(conf: zenoh.Config, endpoints: list[str], wait_s: float | None,
+                 stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a session, retrying while the router is not up yet.
+
+    ``wait_s=None`` keeps trying until ``stop`` is set (a service started
+    before its router); otherwise give up after ``wait_s`` seconds.
+    """
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    warned = False
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            if (deadline is not None and time.monotonic() >= deadline) or (stop and stop.is_set()):
+                raise ConnectionError(f"cannot reach the Zenoh router at {', '.join(endpoints)}: "
+                                      f"{str(exc).split(' at ')[0].strip()} (is `rca router` or zenohd "
+                                      f"running?)") from None
+            if not warned:
+                log.warning("waiting for the Zenoh router at %s", ", ".join(endpoints))
+                warned = True
+            (stop or threading.Event()).wait(0.5)
