@@ -58,10 +58,30 @@ class Input:
     unknown: m.Message | None = None
 
 
+@dataclass(frozen=True)
+class Answer:
+    """A queryable a core answers: ``ANSWERS = {key: Answer(...)}`` (or just the method's
+    name, for ``Answer(name)``).  ``handler(request)`` returns the reply; it reaches the core
+    through ``deliver``, as an input does.  ``prepare``: a core method run first, on a thread
+    of its own and outside ``deliver``, for slow work that reads nothing the handlers change
+    (loading a model); its result is the handler's second argument, ``handler(request,
+    prepared)``.  ``urgent``: on the urgent dispatcher (the base's estop state), else with
+    the data."""
+
+    handler: str
+    prepare: str | None = None
+    urgent: bool = True
+
+
+def answers(core) -> dict[str, Answer]:
+    """A core's ``ANSWERS`` as :class:`Answer` s."""
+    return {key: a if isinstance(a, Answer) else Answer(a)
+            for key, a in getattr(core, "ANSWERS", {}).items()}
+
+
 class Core(Protocol):
     """What the wiring reads of a core: its declarations (class attributes).  A core may
-    also declare ``ANSWERS = {queryable key: method}`` (the method takes the request and
-    returns the reply)."""
+    also declare ``ANSWERS = {queryable key: Answer or method name}``."""
 
     @property
     def INPUTS(self) -> Mapping[str, Input]: ...  # noqa: N802
@@ -134,9 +154,15 @@ class CoreNode:
         self._askers: list[threading.Thread] = []
         bus.add_counters(self.counters)
         deliver = deliver or self.call
-        for key, method in getattr(core, "ANSWERS", {}).items():
-            bus.queryable(key, partial(self._answer, deliver, key, getattr(core, method)),
-                          urgent=True)
+        for key, answer in answers(core).items():
+            method = getattr(core, answer.handler)
+            if answer.prepare is None:
+                bus.queryable(key, partial(self._answer, deliver, key, method),
+                              urgent=answer.urgent)
+            else:
+                bus.queryable(key, partial(self._prepared, deliver, key,
+                                           getattr(core, answer.prepare), method),
+                              own_thread=True)
         for key, fn in handlers(core).items():
             inp = core.INPUTS[key]
             if inp.ask is not None:
@@ -187,6 +213,14 @@ class CoreNode:
         if isinstance(out[0], Exception):
             raise out[0]
         return out[0]
+
+    @classmethod
+    def _prepared(cls, deliver, key: str, prepare: Callable[[Any], Any],
+                  method: Callable[[Any, Any], m.Message], request: m.Message) -> m.Message:
+        """``prepare(request)`` here, on the queryable's own thread (what it raises is the
+        error reply, and nothing reaches the core); then the handler through ``deliver``."""
+        prepared = prepare(request)
+        return cls._answer(deliver, key, lambda req: method(req, prepared), request)
 
     def call(self, key: str, handler: Callable[[Any], Any], msg: m.Message) -> None:
         """Hand ``msg`` to the core and publish what it returns."""
@@ -248,9 +282,13 @@ class LockStep:
         from shared.keys import request_of
 
         for core in self.cores:
-            method = getattr(core, "ANSWERS", {}).get(key)
-            if method is not None:
-                return getattr(core, method)(request_of(key)(header=m.Header(stamp=0)))
+            answer = answers(core).get(key)
+            if answer is not None:
+                request = request_of(key)(header=m.Header(stamp=0))
+                method = getattr(core, answer.handler)
+                if answer.prepare is None:
+                    return method(request)
+                return method(request, getattr(core, answer.prepare)(request))
         return None
 
     def tap(self, key: str, fn: Callable[[Any], None]) -> None:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 
 from shared.service import add_bus_arguments, run_service
+
+log = logging.getLogger("rca.terrain")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -18,10 +21,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.terrain.node import TerrainNode
+    from services.terrain.core import TerrainCore
+    from shared.wiring import CoreNode
 
-    return run_service("terrain", lambda bus, cfg: TerrainNode(bus, cfg, args.backend, args.model),
-                       args)
+    def make(bus, cfg):
+        core = TerrainCore.from_config(cfg, args.backend, args.model)  # a bad model: no start
+        log.info("terrain: serving %s (%s)", core.backend.name, core.backend.model_id)
+        return CoreNode(bus, core)
+
+    return run_service("terrain", make, args)
 
 
 if __name__ == "__main__":

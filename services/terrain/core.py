@@ -15,19 +15,30 @@ The projection depends only on the camera, so it is computed once per
 ``camera/info`` and a frame costs one lookup.  A backend swap requested at any
 time takes effect at the start of the next frame: every frame gets exactly one
 costmap, from the old backend or the new one.
+
+It answers two queries (``ANSWERS``, through the node's ``deliver`` as the frames are):
+``terrain/backend`` set loads, checks, test-runs and warms up the new backend first, on
+the queryable's own thread (``load_backend``), while the old one keeps serving; a bad
+model or an unknown name is the error reply and nothing changes.  ``terrain/infer`` runs
+in turn with the frames, so it always sees one camera and one backend.  Frames are kept
+newest-first (``keep=1``): the skipped ones are counted as drops.
 """
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
-from services.terrain.backends import Backend, make_backend
+from services.terrain.backends import Backend, backend_names, make_backend
 from services.terrain.config import TerrainSettings
 from services.terrain.projection import GroundProjection, PatchGrid
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import Limits, VehicleConfig
-from shared.wiring import Input
+from shared.wiring import Answer, Input
+
+log = logging.getLogger("rca.terrain")
 
 MAX_REDUCTION_DISTORTED = 2
 
@@ -37,6 +48,8 @@ class TerrainCore:
               "sensors/points": Input("on_points", keep=1),
               "sensors/camera/image": Input("on_image", keep=1)}
     OUTPUTS = ("terrain/image_cost", "terrain/costmap")
+    ANSWERS = {"terrain/backend": Answer("on_backend", prepare="load_backend"),
+               "terrain/infer": Answer("on_infer", urgent=False)}
 
     @classmethod
     def from_config(cls, cfg: VehicleConfig, backend: str | None = None,
@@ -51,6 +64,7 @@ class TerrainCore:
         self.s = settings
         self.limits = limits or Limits()
         self.backend = backend
+        self.loaded: dict[str, Backend] = {backend.name: backend}
         self._pending: Backend | None = None
         self._points: m.PointCloud | None = None
         self.set_camera(camera)
@@ -118,6 +132,41 @@ class TerrainCore:
         if self._points is not None:
             backend.on_points(self._points)
         self._pending = backend
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return {"frames": self.frames}
+
+    def load_backend(self, req: m.BackendRequest) -> Backend | None:
+        """The backend a ``set`` asks for, built from the settings alone (so it may run
+        beside the frames): raises on an unknown name or a bad model."""
+        if req.op != "set":
+            return None
+        if not req.backend:
+            raise ValueError("set needs a backend name")
+        return make_backend(req.backend, self.s, req.model)
+
+    def on_backend(self, req: m.BackendRequest, backend: Backend | None) -> m.BackendReply:
+        if backend is not None:
+            self.loaded[backend.name] = backend
+            self.swap(backend)
+            log.info("terrain: switching to %s (%s)", backend.name, backend.model_id)
+        return m.BackendReply(header=req.header, current=self.serving.name,
+                              available=list(backend_names()),
+                              model_ids={n: b.model_id for n, b in self.loaded.items()})
+
+    def on_infer(self, req: m.InferRequest) -> m.Costmap:
+        """The costmap of the request's image, by its backend (a loaded one) and camera."""
+        backend = self.backend
+        if req.backend and req.backend != backend.name:
+            found = self.loaded.get(req.backend)
+            if found is None:
+                raise ValueError(f"backend {req.backend!r} is not loaded; set it first")
+            backend = found
+        core: TerrainCore = self
+        if req.camera_info is not None:
+            core = TerrainCore(self.s, PinholeCamera.from_info(req.camera_info), backend)
+        return core.evaluate(req.image, backend)[1]
 
     def on_image(self, image: m.Image) -> tuple[m.ImageCost, m.Costmap]:
         pending, self._pending = self._pending, None

@@ -39,3 +39,66 @@ def test_the_sim_answers_its_estop_query_on_its_own_thread(endpoint):
             assert answered_on == ["rca-sim-loop"] * 5
         finally:
             node.close()
+
+
+class _Swapper:
+    """A core whose answer has a slow part: ``load`` (outside the core), then ``swap``."""
+
+    INPUTS: dict = {}
+    OUTPUTS = ()
+
+    def __init__(self):
+        self.seen: list[tuple[str, bool]] = []
+        self.node = None
+
+    @property
+    def ANSWERS(self):  # noqa: N802
+        from shared.wiring import Answer
+        return {"terrain/backend": Answer("swap", prepare="load")}
+
+    def load(self, req):
+        self.seen.append(("load", self.node is not None and self.node._lock.locked()))
+        if req.backend == "broken":
+            raise ValueError("no such backend: broken")
+        return (req.backend or "").upper()
+
+    def swap(self, req, loaded):
+        self.seen.append(("swap", self.node is not None and self.node._lock.locked()))
+        return m.BackendReply(header=req.header, current=loaded, available=[loaded])
+
+
+def test_an_answer_prepares_outside_the_core_then_reaches_it_through_deliver(bus_pair):
+    """``Answer(handler, prepare=...)``: the slow part runs on the queryable's own thread,
+    outside the node's lock; the handler runs under it, as every input does; what the
+    preparation raises is the error reply and the core is not reached.  The lock-step loop
+    answers it the same way."""
+    from shared.bus import RequestError
+    from shared.wiring import CoreNode, LockStep
+
+    server, client = bus_pair
+    core = _Swapper()
+    core.node = CoreNode(server, core)
+
+    def answered() -> bool:          # until the client knows of the new queryable
+        try:
+            client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=0)),
+                           timeout=0.5)
+            return True
+        except RequestError:
+            return False
+
+    assert wait_until(answered, 10)
+    core.seen.clear()
+    reply = client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=3),
+                                                               op="set", backend="rca"))
+    assert reply.current == "RCA"
+    try:
+        client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=4), op="set",
+                                                           backend="broken"))
+        raise AssertionError("a failed preparation must be an error reply")
+    except RequestError as exc:
+        assert "no such backend: broken" in str(exc)
+    assert core.seen == [("load", False), ("swap", True), ("load", False)]
+    loop_core = _Swapper()
+    assert LockStep([loop_core]).ask("terrain/backend").current == ""   # request: no name
+    assert [s for s, _ in loop_core.seen] == ["load", "swap"]

@@ -136,18 +136,18 @@ def test_infer_never_sees_a_camera_change_half_done(bus_pair, models):
     import threading
 
     from services.terrain.core import TerrainCore
-    from services.terrain.node import TerrainNode
     from shared.camera import PinholeCamera
+    from shared.wiring import CoreNode
 
     server, client = bus_pair
     cfg = loopback_config()
-    node = TerrainNode(server, cfg, "rca", models["rca"])
+    node = CoreNode(server, TerrainCore.from_config(cfg, "rca", models["rca"]))
     cam = PinholeCamera.from_settings(cfg.camera)
     short = PinholeCamera(cam.k, cam.d, cam.width, 768, cam.base_from_camera)
     ramp = np.tile(np.linspace(0, 255, cam.width).astype(np.uint8)[None, :, None],
                    (cam.height, 1, 3))
     frame = m.Image.from_array(m.Header(stamp=7), ramp)
-    expected = TerrainCore(node.s, cam, node.core.backend).evaluate(frame, node.core.backend)[1]
+    expected = TerrainCore(node.core.s, cam, node.core.backend).evaluate(frame, node.core.backend)[1]
     infos = client.publisher("sensors/camera/info")
     assert wait_until(lambda: infos.matched, 10)
     stop = threading.Event()
