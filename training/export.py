@@ -31,21 +31,24 @@ def commit() -> str:
 
 
 def export(module: torch.nn.Module, path: str | Path, outputs: list[str], input_size: int,
-           metadata: dict[str, str], probe: torch.Tensor) -> dict:
+           metadata: dict[str, str], probe: torch.Tensor, input_name: str = "patches") -> dict:
     """Write ``module`` to ``path`` (atomically, after the parity check passes) and return
-    the parity numbers: max |onnxruntime - torch| over ``probe``."""
+    the parity numbers: max |onnxruntime - torch| over ``probe``.  The input is N x 3 x
+    ``input_size`` x ``input_size`` patches, or (``input_name`` other than ``patches``) rows
+    shaped like ``probe``'s."""
     import onnx
     import onnxruntime as ort
 
     path = Path(path)
     tmp = path.with_suffix(".tmp.onnx")
     module = module.cpu().eval()
-    dummy = torch.zeros(2, 3, input_size, input_size)
+    dummy = torch.zeros(2, 3, input_size, input_size) if input_name == "patches" else \
+        torch.zeros(2, *probe.shape[1:])
     with warnings.catch_warnings():     # the legacy exporter warns that it is legacy
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(module, (dummy,), str(tmp), input_names=["patches"],
+        torch.onnx.export(module, (dummy,), str(tmp), input_names=[input_name],
                           output_names=outputs, opset_version=17, dynamo=False,
-                          dynamic_axes={"patches": {0: "N"}, **{o: {0: "N"} for o in outputs}})
+                          dynamic_axes={input_name: {0: "N"}, **{o: {0: "N"} for o in outputs}})
     model = onnx.load(str(tmp))
     for k, v in metadata.items():
         entry = model.metadata_props.add()
@@ -53,7 +56,7 @@ def export(module: torch.nn.Module, path: str | Path, outputs: list[str], input_
     onnx.checker.check_model(model)
     onnx.save(model, str(tmp))
     sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
-    got = sess.run(outputs, {"patches": probe.numpy()})
+    got = sess.run(outputs, {input_name: probe.numpy()})
     with torch.no_grad():
         want = module(probe)
     want = want if isinstance(want, tuple) else (want,)

@@ -9,6 +9,7 @@ epoch is checkpointed).
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import asdict
@@ -391,6 +392,32 @@ class Pipeline:
             results[name]["latency_ms"] = _latency(path)
         return results
 
+    def labels_export(self, out_dir: str | Path) -> dict:
+        """``rca-labels.onnx``: the training labels as a model (``training/labels.py``), for
+        labelling on the vehicle by the same formula; checked against this run's labels."""
+        from training.export import export
+        from training.labels import Labeller
+        from training.nets import SpectrumAutoencoder
+
+        c, costs = self.clusters(), self.costs()
+        net = SpectrumAutoencoder(self.spectra_z.shape[1])
+        net.load_state_dict(c["net"])
+        labeller = Labeller(net.encoder, self.log_mean, self.log_std, SPECTRUM_EPS,
+                            c["pca"].mean_, c["pca"].components_,
+                            c["kmeans"].cluster_centers_, costs["table"]).eval()
+        meta = {"rca.kind": "labels", "rca.data_digest": self.ds.digest, "rca.commit": self.commit,
+                "rca.outputs": json.dumps({"label": "vehicle-state class (int64)",
+                                           "cost": "traversal cost in [0, 1], as training's"}),
+                "rca.grounds": json.dumps(self.ds.info["classes"])}
+        spectra = torch.from_numpy(self.ds.spectra.astype(np.float32))
+        result = export(labeller, Path(out_dir) / "rca-labels.onnx", ["label", "cost"], 0, meta,
+                        spectra[self.split.test[:256]], input_name="spectrum")
+        with torch.no_grad():
+            label, cost = labeller(spectra)
+        result["label_agreement"] = float((label.numpy() == c["assign"]).mean())
+        result["cost_max_abs_diff"] = float(np.abs(cost.numpy()[:, 0] - costs["cost"]).max())
+        return result
+
     def all(self, out_dir: str | Path) -> dict:
         t0 = time.monotonic()
         summary = {"split": self.split.how, "train_samples": int(len(self.split.train)),
@@ -404,6 +431,7 @@ class Pipeline:
         if not world().main:              # the models and the report: rank 0 writes them
             return summary
         summary["export"] = self.export(out_dir)
+        summary["labels"] = self.labels_export(out_dir)
         summary["seconds"] = round(time.monotonic() - t0, 1)
         from training.report import write_report
         write_report(self, summary, out_dir)

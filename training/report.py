@@ -140,6 +140,11 @@ def _model_lines(summary: dict) -> list[str]:
     for name, e in summary["export"].items():
         lines.append(f"| {name}.onnx | {e['bytes']} | {e['latency_ms']} | "
                      f"{max(e['max_abs_diff'].values()):.2e} |")
+    if "labels" in summary:
+        lb = summary["labels"]
+        lines += ["", f"rca-labels.onnx (the training labels as a model, for labelling on the "
+                  f"vehicle): the same class for {100 * lb['label_agreement']:.2f} % of the "
+                  f"windows, costs within {lb['cost_max_abs_diff']:.1e}"]
     if "ride_units" in summary:
         r = summary["ride_units"]
         lines += ["", f"RCA's costs in ride units ({r['measure']}; isotonic on {r['windows']} "

@@ -3,6 +3,7 @@
 import importlib.util
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,9 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
                  "report/features.png"):
         assert part in report
     assert (trained / "report" / "features.png").stat().st_size > 1000
+    # the training labels as a model: the same class for the windows, the same cost
+    agreement = re.search(r"rca-labels\.onnx .*the same class for ([0-9.]+) %", report)
+    assert agreement and float(agreement.group(1)) >= 99.9, report
 
 
 def test_training_is_deterministic_and_resumes(trained, session, tmp_path):
