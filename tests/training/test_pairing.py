@@ -1,0 +1,51 @@
+"""Pairing as the drive goes gives the dataset build's pairs, one window at a time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.sim import scenario as scenarios
+from services.sim.core import SimCore
+from services.stack.offline import record
+from shared.config import load_config
+from shared.spectra import windows_from_states
+from training.dataset import DatasetSettings, build_session
+from training.pairing import StreamingPairs
+from training.sessions import load_session
+
+pytestmark = pytest.mark.slow           # a 45 s drive, simulated and recorded
+
+MINI = Path(__file__).parents[1] / "data" / "mini_collect.toml"
+
+
+def test_streaming_pairs_are_the_dataset_builds(tmp_path):
+    """Frames as they are taken, windows as the estimator publishes them (at their end):
+    the pairs that come out are the dataset's, patch for patch."""
+    path = tmp_path / "mini.mcap"
+    record(SimCore(scenarios.load(str(MINI)), load_config(env={}), seed=3, jpeg_quality=90),
+           path)
+    session = load_session(path)
+    s = DatasetSettings(bev=False)
+    built = build_session(session, s)
+    stream = StreamingPairs(session.camera, s)
+    events = [(stamp, 0, image) for stamp, image in session.frames] + \
+        [(w.end_stamp, 1, w) for w in windows_from_states(session.state_messages)]
+    pairs = []
+    for stamp, kind, item in sorted(events, key=lambda e: (e[0], e[1])):
+        if kind == 0:
+            rotation, position = session.states.pose_at(stamp)
+            pixels = session.camera.undistort_image(np.ascontiguousarray(item.to_rgb()))
+            stream.on_frame(stamp, rotation, position, pixels)
+        else:
+            pairs += stream.on_window(item.start_stamp, item.mean_position, item.mean_heading,
+                                      item.amplitudes)
+    pairs += stream.flush()
+    assert len(built.rows) > 20, len(built.rows)
+    assert [(p.frame_stamp, p.window_start) for p in pairs] == \
+        [(r["frame_stamp"], r["window_start"]) for r in built.rows]
+    np.testing.assert_array_equal(np.stack([p.patch for p in pairs]), built.patches)
+    np.testing.assert_array_equal(np.stack([p.amplitudes for p in pairs]), built.spectra)
+    assert stream.drops == built.drops
