@@ -70,3 +70,53 @@ def test_it_learns_new_ground_keeps_the_old_and_knows_the_new_one(tmp_path):
     # cobble patches lie about 2 x d95 apart from each other in the trunk's features, so a
     # few dozen examples leave a new frame's patches far from all of them (docs/adaptation.md)
     assert conf1.mean() > 5 * conf0.mean()
+
+
+def test_from_what_the_wheels_felt_it_learns_what_cobbles_cost():
+    """The chain on a recorded drive over cobbles, a ground no training drive had: the
+    patches paired with the windows the wheels later felt (``training/pairing.py``, here
+    through the dataset build it equals), labelled by ``rca-labels.onnx``; learnt on the
+    first two thirds of the drive, the model's cost on the last third's patches comes to
+    the felt cost, from well above it, and asphalt's stays."""
+    import json
+    import tempfile
+
+    import onnxruntime as ort
+
+    from services.sim.scenario import Scenario
+    from services.stack.offline import record
+    from training.dataset import DatasetSettings, build_session
+    from training.sessions import load_session
+
+    sc = field({"terrain": "cobbles"})
+    sc = Scenario(name=sc.name, size=sc.size, start=sc.start, background=sc.background,
+                  regions=sc.regions, route=[(25.0, 8.0)], route_speed=1.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "cobbles.mcap"
+        record(SimCore(sc, load_config(env={}), seed=0, jpeg_quality=90), path)
+        built = build_session(load_session(path), DatasetSettings(bev=False))
+        labels = ort.InferenceSession(str(MODEL.parent / "rca-labels.onnx"))
+        felt = labels.run(["cost"], {"spectrum": built.spectra})[0][:, 0]
+        norm = json.loads(load(str(MODEL)).metadata["rca.normalization"])
+        x = ((built.patches.astype(np.float32) / 255 - np.array(norm["mean"], np.float32))
+             / np.array(norm["std"], np.float32)).transpose(0, 3, 1, 2).copy()
+        stamps = np.array([r["frame_stamp"] for r in built.rows])
+        learn = stamps < np.quantile(stamps, 2 / 3)
+        adapter = HeadAdapter(MODEL)
+        adapter.add(adapter.features(x[learn]), felt[learn])
+        for _ in range(6):
+            adapter.step(50)
+        after = load(str(adapter.export(Path(tmp) / "adapted.onnx")))
+        before = load(str(MODEL))
+        asphalt = np.concatenate(served_patches("asphalt", 2))
+
+        def cost(model, patches):
+            return float(model.session.run(["cost"], {"patches": patches})[0].mean())
+
+        target = float(felt[~learn].mean())
+        print(f"cobbles felt {target:.3f}: model {cost(before, x[~learn]):.3f} -> "
+              f"{cost(after, x[~learn]):.3f}; asphalt {cost(before, asphalt):.3f} -> "
+              f"{cost(after, asphalt):.3f} ({learn.sum()} pairs learnt)")
+        assert abs(cost(before, x[~learn]) - target) > 0.2
+        assert abs(cost(after, x[~learn]) - target) <= 0.1
+        assert abs(cost(after, asphalt) - cost(before, asphalt)) <= 0.05
