@@ -89,7 +89,9 @@ def test_the_estop_holds_across_a_planner_kill_9_and_a_new_goal(stack, figures):
     eyes.goal.put(m.Goal(header=m.Header(stamp=eyes.now(), frame_id="odom"),
                          point=m.Point2D(x=40 - x, y=y)))
     t_goal, start = time.monotonic(), eyes.truth()
-    for bad in (stamp - 2_000_000_000, eyes.now() + 3_000_000_000):   # a replay; the future
+    # a replayed release (older than the engage, however early in the run) and one from
+    # the future
+    for bad in (stamp // 2, eyes.now() + 3_000_000_000):
         eyes.estop_pub.put(m.EStop(header=m.Header(stamp=bad), engaged=False))
     wait_until(lambda: time.monotonic() - t_goal > 4.0, 5.0)      # 4 s of watching
     moved = max(np.hypot(t.pose.position.x - start.pose.position.x,
