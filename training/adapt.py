@@ -26,9 +26,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from training.nets import CostNet
+
 POOLED = "/Concat_1_output_0"      # the orderless pool of the trunk: the head's input
 BANK = "onnx::MatMul_144"          # the standardised bank, transposed (192 x n)
-LAYERS = ("net.encoder.0", "net.encoder.2", "net.cost.0", "net.cost.2")
 
 
 class HeadAdapter:
@@ -37,20 +38,17 @@ class HeadAdapter:
         from onnx import numpy_helper
 
         self.model = onnx.load(str(model_path))
-        self._init = {i.name: i for i in self.model.graph.initializer}
-        missing = [n for n in (BANK, "familiarity.mean", "familiarity.std",
-                               *(f"{layer}.{p}" for layer in LAYERS for p in ("weight", "bias")))
-                   if n not in self._init]
+        arr = {i.name: numpy_helper.to_array(i) for i in self.model.graph.initializer}
+        torch.manual_seed(seed)
+        net = CostNet()                  # the served head: its encoder and cost layers
+        self.head = nn.Sequential(net.encoder, net.cost)
+        missing = [n for n in (BANK, "familiarity.mean", "familiarity.std", *self._names().values())
+                   if n not in arr]
         if missing:
             raise ValueError(f"{model_path}: not an rca model with a familiarity bank "
                              f"(lacks {', '.join(missing)})")
-        arr = {n: numpy_helper.to_array(i) for n, i in self._init.items()}
-        torch.manual_seed(seed)
-        self.head = nn.Sequential(nn.Linear(192, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(),
-                                  nn.Linear(32, 16), nn.ReLU(), nn.Linear(16, 1), nn.Sigmoid())
-        for layer, name in zip((0, 2, 4, 6), LAYERS):
-            self.head[layer].weight.data = torch.from_numpy(arr[f"{name}.weight"].copy())
-            self.head[layer].bias.data = torch.from_numpy(arr[f"{name}.bias"].copy())
+        self.head.load_state_dict({k: torch.from_numpy(arr[n].copy())
+                                   for k, n in self._names().items()})
         self.mean, self.std = arr["familiarity.mean"], arr["familiarity.std"]
         self.bank = arr[BANK].T.copy()                                  # standardised, n x 192
         self.replay = torch.from_numpy(self.bank * self.std + self.mean).float()
@@ -60,6 +58,11 @@ class HeadAdapter:
         self.new_y: list[float] = []
         self._opt = torch.optim.Adam(self.head.parameters(), lr=lr)
         self._features = self._feature_session()
+
+    def _names(self) -> dict[str, str]:
+        """The head's state-dict keys -> their initializers in the exported graph."""
+        parts = ("net.encoder", "net.cost")
+        return {k: f"{parts[int(k[0])]}{k[1:]}" for k in self.head.state_dict()}
 
     def _feature_session(self):
         import onnx
@@ -114,9 +117,9 @@ class HeadAdapter:
             inits[name].CopyFrom(numpy_helper.from_array(np.ascontiguousarray(value, np.float32),
                                                          name))
 
-        for layer, name in zip((0, 2, 4, 6), LAYERS):
-            put(f"{name}.weight", self.head[layer].weight.detach().numpy())
-            put(f"{name}.bias", self.head[layer].bias.detach().numpy())
+        state = self.head.state_dict()
+        for key, name in self._names().items():
+            put(name, state[key].numpy())
         if self.new_x:
             bank = np.concatenate([self.bank, (np.stack(self.new_x) - self.mean) / self.std])
             put(BANK, bank.T)
