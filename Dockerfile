@@ -9,7 +9,11 @@ COPY shared ./shared
 COPY services ./services
 COPY training ./training
 COPY evaluation ./evaluation
-RUN pip install .
+# EXTRAS="[train]" adds torch for rca adapt (compose's adapt profile); a CPU-only torch
+# comes with --build-arg PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu
+ARG EXTRAS=""
+ARG PIP_EXTRA_INDEX_URL=""
+RUN pip install ".${EXTRAS}"
 
 COPY config ./config
 COPY scenarios ./scenarios

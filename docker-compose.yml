@@ -14,6 +14,9 @@
 # viewer and the app cannot publish).
 # ROS 2 (rmw_zenoh) with `--profile ros2`: the bridge connects as `ros2`, the one identity
 # with rules on ROS domain 0's keys; a ROS machine's router joins with that certificate.
+# Learning on the vehicle with `--profile adapt`: rca adapt, from an image with torch
+# (rca-nav-train, built with EXTRAS=[train]); it writes the models it learns into
+# models/adapted/ (the one folder it may write) and hands them to the terrain service by name.
 # Tools on the host: rca status --certs certs/ --connect tls/127.0.0.1:7448
 
 x-rca-service: &rca-service
@@ -62,6 +65,21 @@ services:
       - ./models:/app/models:ro
     # models/rca.onnx (shipped, or your own: rca train all); swap live with `rca backend`
     command: ["terrain", "--backend", "rca"]
+
+  adapt:
+    <<: *rca-service
+    image: rca-nav-train:latest
+    build:
+      context: .
+      args:
+        EXTRAS: "[train]"
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/adapt:/certs:ro
+      - ./models:/app/models:ro
+      - ./models/adapted:/app/models/adapted
+    command: ["adapt"]
+    profiles: ["adapt"]
 
   planner:
     <<: *rca-service

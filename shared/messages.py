@@ -323,7 +323,9 @@ class BackendRequest(Stamped):
 
     op: Literal["get", "set"] = "get"
     backend: str | None = None
-    model: str | None = Field(default=None, description="model file path, for set")
+    model: str | None = Field(default=None, description=(
+        "set: a model file by its name under the terrain service's models folder "
+        "([terrain] models_dir), never a path"))
 
 
 class BackendReply(Stamped):
@@ -420,6 +422,40 @@ class RecorderReply(Stamped):
     messages: int = Field(default=0, ge=0)
     bytes: int = Field(default=0, ge=0)
     drops: dict[str, int] = Field(default_factory=dict)
+
+
+# --- learning on the vehicle --------------------------------------------------------------
+
+class AdaptedModel(Stamped):
+    """``adapt/model``: a model the learner exported and asked the terrain service to serve
+    (recorded, so a session says which file served each costmap: ``model_id``)."""
+
+    name: str = Field(description="the file, by its name under the models folder")
+    model_id: str = Field(description="as the terrain service names it: file@sha256[:12]")
+    pairs: int = Field(ge=0, description="patches learnt from, all told")
+    loss: float
+
+
+class AdaptRequest(Stamped):
+    """``adapt/control`` query: ``status``, ``reset`` (start over from the shipped model),
+    ``save`` (keep the current model as ``adapted/NAME.onnx`` under the models folder)."""
+
+    op: Literal["status", "reset", "save"] = "status"
+    name: str | None = None
+
+
+class AdaptReply(Stamped):
+    base_model: str
+    serving: str | None = Field(default=None, description="the exported model last served")
+    pairs: int = 0
+    pending_frames: int = 0
+    per_class: dict[str, int] = Field(default_factory=dict, description=(
+        "patches learnt per vehicle-state class (rca-labels.onnx's label)"))
+    steps: int = 0
+    loss: float | None = None
+    exports: int = 0
+    last_swap: str = Field(default="", description="the terrain service's answer to the last swap")
+    saved: str | None = None
 
 
 # --- every service ------------------------------------------------------------------------

@@ -81,10 +81,18 @@ class HeadAdapter:
         """Normalised patches (N x 3 x S x S, as served) -> their pooled features."""
         return self._features.run([POOLED], {"patches": patches})[0]
 
-    def add(self, pooled: np.ndarray, cost: np.ndarray) -> None:
-        """Labelled patches of the ground crossed: pooled features and training's cost."""
+    @property
+    def metadata(self) -> dict[str, str]:
+        """The model's metadata (its contract fields)."""
+        return {p.key: p.value for p in self.model.metadata_props}
+
+    def add(self, pooled: np.ndarray, cost: np.ndarray, keep: int | None = None) -> None:
+        """Labelled patches of the ground crossed: pooled features and training's cost; the
+        newest ``keep`` are kept."""
         self.new_x += list(np.asarray(pooled, np.float32))
         self.new_y += [float(c) for c in np.asarray(cost).ravel()]
+        if keep is not None:
+            self.new_x, self.new_y = self.new_x[-keep:], self.new_y[-keep:]
 
     def step(self, iterations: int = 50, batch: int = 64) -> float:
         """Fit the new labels and keep the old outputs on the replay memory (equal weight);

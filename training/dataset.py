@@ -335,8 +335,8 @@ def build(paths: list[str], out_dir: str | Path, s: DatasetSettings | None = Non
     out.mkdir(parents=True, exist_ok=True)
     np.save(out / "patches.npy", patches)
     np.save(out / "spectra.npy", spectra)
-    with open(out / "samples.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS)
+    with open(out / "samples.csv", "w", newline="") as csv_file:
+        w = csv.DictWriter(csv_file, fieldnames=COLUMNS)
         w.writeheader()
         w.writerows(rows)
     digest = hashlib.sha256(patches.tobytes() + spectra.tobytes()

@@ -51,11 +51,20 @@ class StreamingPairs:
         self._windows: list[tuple[int, np.ndarray, float, np.ndarray]] = []
         self._next_frame: int | None = None
 
+    def wants(self, stamp: int) -> bool:
+        """Whether a frame of this stamp would be kept (so one not kept is never decoded)."""
+        return self._next_frame is None or stamp >= self._next_frame
+
+    @property
+    def waiting(self) -> int:
+        """Frames kept whose horizon is still open."""
+        return len(self._frames)
+
     def on_frame(self, stamp: int, rotation: np.ndarray, position: np.ndarray,
                  pixels: np.ndarray) -> None:
         """A camera frame (undistorted rgb) and the vehicle's pose at its stamp; one every
         ``frame_step_s`` is kept, as the dataset build keeps them."""
-        if self._next_frame is not None and stamp < self._next_frame:
+        if not self.wants(stamp):
             return
         self._next_frame = stamp + int(self.settings.frame_step_s * 1e9)
         self._frames.append(_Frame(stamp, rotation, position, pixels))

@@ -14,7 +14,7 @@ from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.codec import DecodeError, decode
 from shared.geometry import quat_to_matrix
-from shared.keys import Keys, topic
+from shared.keys import Keys, model_of
 from shared.mcapio import read
 
 
@@ -88,7 +88,7 @@ def load_session(path: str | Path) -> Session:
             bad += name in wanted
             continue
         try:
-            got[name].append(decode(topic(name).model, rec.data, rec.topic))
+            got[name].append(decode(model_of(name), rec.data, rec.topic))
         except DecodeError:
             bad += 1
     if count == 0:

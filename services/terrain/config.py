@@ -18,6 +18,9 @@ class TerrainSettings(Section):
     models: dict[str, str] = Field(default_factory=lambda: {
         "rca": "models/rca.onnx", "semantic": "models/semantic.onnx",
         "semantic-comfort": "models/semantic-comfort.onnx"})
+    models_dir: str = Field(default="models", description=(
+        "the folder a swap's model is named in (rca backend --model NAME, rca adapt): a "
+        "request names a file under it, never a path"))
     patch_size: int = Field(default=256, ge=16, description="px, the paper's")
     stride: int = Field(default=256, ge=8, description="px; smaller overlaps the patches")
     resolution: float = Field(default=0.1, gt=0, description="costmap cell, m")

@@ -144,6 +144,26 @@ class TerrainModel:
         return self.head.infer(self.session, patches)
 
 
+def model_in(folder: str | Path, name: str) -> str:
+    """The file a model's ``name`` means under the models ``folder``: a name as a request
+    from the network carries it (``rca.onnx``, ``adapted/rca-1a2b.onnx``), never a path out
+    of the folder; raises ContractError otherwise."""
+    parts = Path(name).parts
+    if not name or Path(name).is_absolute() or "\\" in name or \
+            any(p in ("..", ".") or p.startswith(".") for p in parts):
+        raise ContractError(f"{name!r}: a model is named by its file under the models folder "
+                            f"({folder}), not by a path")
+    if not name.endswith(".onnx"):
+        raise ContractError(f"{name!r}: a model file ends in .onnx")
+    root = Path(folder).resolve()
+    path = (root / name).resolve()
+    if not path.is_relative_to(root):
+        raise ContractError(f"{name!r} leads out of the models folder ({folder})")
+    if not path.is_file():
+        raise ContractError(f"{name!r}: no such model in {folder}")
+    return str(path)
+
+
 def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = None,
          batch: int = 10) -> TerrainModel:
     """Open, check, test-run and warm up a model; raises ContractError naming what is wrong.

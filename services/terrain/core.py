@@ -32,6 +32,7 @@ import numpy as np
 
 from services.terrain.backends import Backend, backend_names, make_backend
 from services.terrain.config import TerrainSettings
+from services.terrain.contract import model_in
 from services.terrain.projection import GroundProjection, PatchGrid
 from shared import messages as m
 from shared.camera import PinholeCamera
@@ -144,7 +145,8 @@ class TerrainCore:
             return None
         if not req.backend:
             raise ValueError("set needs a backend name")
-        return make_backend(req.backend, self.s, req.model)
+        path = model_in(self.s.models_dir, req.model) if req.model else None
+        return make_backend(req.backend, self.s, path)
 
     def on_backend(self, req: m.BackendRequest, backend: Backend | None) -> m.BackendReply:
         if backend is not None:

@@ -1,4 +1,4 @@
-"""``rca backend [NAME] [--model PATH]``: show or switch the terrain backend, live."""
+"""``rca backend [NAME] [--model FILE]``: show or switch the terrain backend, live."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ from shared.service import add_bus_arguments, tool_config
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("name", nargs="?", help="a backend the service offers, e.g. rca, "
                         "semantic, geometric (omit to show them)")
-    parser.add_argument("--model", help="an ONNX file for the backend")
+    parser.add_argument("--model", help="an ONNX file for the backend, by its name under the "
+                        "terrain service's models folder ([terrain] models_dir): rca.onnx, "
+                        "adapted/NAME.onnx")
     add_bus_arguments(parser)
 
 

@@ -68,6 +68,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "8765)")
     parser.add_argument("--ros2", nargs="?", const=0, type=int, metavar="DOMAIN",
                         help="also put the stack on ROS 2's wire (rca ros2, default domain 0)")
+    parser.add_argument("--adapt", action="store_true",
+                        help="also learn the ground the chair crosses, live (rca adapt; needs "
+                        "torch, pip install '.[train]')")
     parser.add_argument("--log-level", default="WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 

@@ -192,6 +192,28 @@ def test_a_swap_under_a_burst_loses_no_frame(models):
     assert all(ic.backend == c.backend for ic, c in out)
 
 
+def test_a_swap_names_a_model_in_the_models_folder_never_a_path(models, tmp_path):
+    """A request from the network names a file under ``[terrain] models_dir``; a path, one
+    that climbs out, a hidden file, a non-model or a missing one is refused, and nothing
+    changes."""
+    s = settings(models, models_dir=str(models["dir"]))
+    core = TerrainCore(s, CAM, make_backend("rca", s))
+    outside = tmp_path / "outside.onnx"
+    outside.write_bytes(open(models["dark"], "rb").read())
+
+    def ask(name: str):
+        req = m.BackendRequest(header=m.Header(stamp=0), op="set", backend="rca", model=name)
+        return core.on_backend(req, core.load_backend(req))
+
+    for bad, why in [(str(outside), "not by a path"), ("../" + outside.name, "not by a path"),
+                     (".hidden.onnx", "not by a path"), ("rca.txt", "ends in .onnx"),
+                     ("missing.onnx", "no such model")]:
+        with pytest.raises(ContractError, match=why):
+            ask(bad)
+        assert core.serving.model_id.startswith("rca.onnx@")
+    assert ask("dark.onnx").model_ids["rca"].startswith("dark.onnx@")
+
+
 def test_mismatched_and_garbage_images_are_refused(models):
     core = TerrainCore(settings(models), CAM, make_backend("rca", settings(models)))
     with pytest.raises(ValueError, match="the camera is 1280x1024"):

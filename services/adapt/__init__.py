@@ -1,0 +1,1 @@
+"""``rca adapt``: learning on the vehicle (docs/adaptation.md)."""

@@ -1,0 +1,31 @@
+"""The ``[adapt]`` config section: learning on the vehicle."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from shared.config import Section
+
+
+class AdaptSettings(Section):
+    backend: str = Field(default="rca", description="the terrain backend that serves the model")
+    model: str = Field(default="rca.onnx", description=(
+        "the model it starts from (and a reset goes back to), by its name in [terrain] "
+        "models_dir"))
+    labels: str = Field(default="rca-labels.onnx", description=(
+        "training's labels as a model (spectrum in, class and cost out), in models_dir"))
+    folder: str = Field(default="adapted", pattern=r"^[A-Za-z0-9_\-]+$", description=(
+        "where in models_dir it writes the models it learns (rca adapt save NAME too)"))
+    export_every_s: float = Field(default=30.0, gt=0, description=(
+        "s of sensor time between two models handed to the terrain service"))
+    min_pairs: int = Field(default=20, ge=1, description="patches learnt before the first model")
+    steps_per_s: float = Field(default=20.0, gt=0, description=(
+        "gradient steps per s of sensor time while it has patches to learn: the bounded rate"))
+    batch: int = Field(default=64, ge=1, description="patches per step, new and replayed each")
+    lr: float = Field(default=3e-3, gt=0)
+    max_pairs: int = Field(default=4096, ge=1, description=(
+        "new patches kept (the oldest go first); the replay memory is the model's own bank"))
+    threads: int = Field(default=1, ge=1, le=4, description="torch and onnxruntime threads")
+    nice: int = Field(default=10, ge=0, le=19, description=(
+        "the process's niceness: learning yields the CPU to the services that drive"))
+    seed: int = 0

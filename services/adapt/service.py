@@ -1,0 +1,10 @@
+"""The learner's manifest entry (``shared/manifest.py``)."""
+
+from shared.manifest import ServiceSpec
+
+SERVICE = ServiceSpec(
+    name="adapt", module="services.adapt.__main__", order=35,
+    help="learn the ground the chair crosses, hand the model to the terrain service",
+    core="services.adapt.core:AdaptCore", main_output="adapt/model",
+    section=("adapt", "services.adapt.config:AdaptSettings"),
+    launch=lambda a: [] if a.adapt else None)

@@ -1,0 +1,47 @@
+"""The learner's node on a real loopback bus: what it hands the terrain service goes through
+``terrain/backend``, and only while the terrain service serves the learner's backend."""
+
+from __future__ import annotations
+
+from services.adapt.config import AdaptSettings
+from services.adapt.core import AdaptCore
+from services.adapt.node import AdaptNode
+from services.terrain.backends import make_backend
+from services.terrain.config import TerrainSettings
+from services.terrain.core import TerrainCore
+from shared import messages as m
+from shared.wiring import CoreNode
+from tests.conftest import wait_until
+from tests.services.adapt.conftest import CAM
+
+
+def test_reset_hands_the_shipped_model_to_the_terrain_service_over_the_bus(bus_pair, models):
+    server, client = bus_pair
+    s = TerrainSettings(models={"rca": str(models / "rca.onnx")}, models_dir=str(models))
+    terrain = TerrainCore(s, CAM, make_backend("geometric", s))
+    terrain_node = CoreNode(server, terrain)
+    adapt = AdaptCore(AdaptSettings(), models, CAM)
+    node = AdaptNode(client, adapt)
+    try:
+        def control(op: str) -> m.AdaptReply:
+            return server.request("adapt/control", m.AdaptRequest(header=m.Header(stamp=0),
+                                                                  op=op), timeout=5.0)
+
+        def swapped() -> bool:
+            return bool(control("status").last_swap)
+
+        assert control("reset").pairs == 0
+        assert wait_until(swapped, 10)
+        assert control("status").last_swap == \
+            "rca.onnx: not handed over: the terrain service serves geometric"
+        assert terrain.serving.name == "geometric"
+
+        client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=0), op="set",
+                                                           backend="rca"), timeout=30.0)
+        control("reset")
+        assert wait_until(lambda: control("status").serving == "rca.onnx", 30)
+        assert control("status").last_swap == "rca.onnx: serving"
+        assert terrain.serving.model_id.startswith("rca.onnx@")
+    finally:
+        node.close()
+        terrain_node.close()
