@@ -43,6 +43,7 @@ log = logging.getLogger("rca.adapt")
 
 NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 STATES_KEPT_NS = 2_000_000_000     # the poses a waiting frame can still find
+FRAMES_WAITING = 3                 # frames held for their pose (none comes without a state)
 
 
 class AdaptCore:
@@ -90,7 +91,7 @@ class AdaptCore:
         self.pairs = StreamingPairs(self.camera, DatasetSettings(
             patch_size=int(meta["rca.patch_size"]), store_size=size, bev=False))
         self._states: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
-        self._frames: deque[tuple[int, np.ndarray]] = deque()   # waiting for their pose
+        self._frames: deque[tuple[int, np.ndarray]] = deque(maxlen=FRAMES_WAITING)
         self.per_class: Counter[int] = Counter()
         self.learnt = self.steps = self.exports = 0
         self.loss: float | None = None
@@ -140,6 +141,10 @@ class AdaptCore:
 
     def on_spectrum(self, spec: m.Spectrum) -> m.AdaptedModel | None:
         now = spec.header.stamp
+        want = self._labels.get_inputs()[0].shape[1]
+        if len(spec.amplitudes) != want:
+            raise ValueError(f"a spectrum of {len(spec.amplitudes)} amplitudes; the labels "
+                             f"take {want}")
         if self._clock is not None and now < self._clock - TIME_JUMP_NS:
             self._start_over_in_time()      # a restarted sim or replay: what it learnt stays
         got = self.pairs.on_window(spec.start_stamp, spec.mean_position.as_array(),
@@ -186,6 +191,7 @@ class AdaptCore:
         digest = hashlib.sha256(tmp.read_bytes()).hexdigest()[:12]
         final = self.out / f"{Path(self.base).stem}-{digest}.onnx"
         tmp.replace(final)
+        self._prune(keep=final)
         self._last_export, self._new_since_export = now, False
         self.exports += 1
         name = f"{self.s.folder}/{final.name}"
@@ -199,6 +205,18 @@ class AdaptCore:
     def clock(self) -> int:
         """The newest sensor stamp it has seen (0 before any)."""
         return self._clock or 0
+
+    def _prune(self, keep: Path) -> None:
+        """The oldest exported models beyond ``keep_models`` go; the newest, the one served
+        and the saved ones (named by the user) stay."""
+        stem = Path(self.base).stem
+        exported = sorted((p for p in self.out.glob(f"{stem}-*.onnx")
+                           if re.fullmatch(rf"{re.escape(stem)}-[0-9a-f]{{12}}\.onnx", p.name)),
+                          key=lambda p: p.stat().st_mtime_ns)
+        served = self.models_dir / self.serving if self.serving else None
+        for old in exported[:-self.s.keep_models]:
+            if old != keep and old != served:
+                old.unlink(missing_ok=True)
 
     def on_swapped(self, name: str, answer: str) -> None:
         """The terrain service's answer to serving ``name`` ("" for yes)."""

@@ -145,3 +145,26 @@ def test_a_missing_model_or_labels_is_refused_at_start(models):
     (models / "rca-labels.onnx").unlink()
     with pytest.raises(ValueError, match="rca-labels.onnx.*no such model"):
         AdaptCore(AdaptSettings(), models, CAM)
+
+
+def test_the_newest_models_are_kept_and_the_one_served(models):
+    _, adapt = stack(models, keep_models=2)
+    adapt.learnt = 1
+    names = []
+    for i in range(4):
+        adapt.adapter.add(np.full((1, 192), float(i), np.float32), [0.5])   # a new bank row
+        names.append(adapt._export(i).name)
+        if i == 0:
+            adapt.on_swapped(names[0], "")                                 # served
+    kept = sorted(p.name for p in (models / "adapted").glob("*.onnx"))
+    assert len(set(names)) == 4
+    assert kept == sorted(Path(n).name for n in [names[0], *names[-2:]])
+
+
+def test_a_spectrum_the_labels_cannot_take_is_refused(models):
+    _, adapt = stack(models)
+    spec = m.Spectrum(header=m.Header(stamp=1), start_stamp=0, end_stamp=1, sample_rate_hz=200,
+                      window=256, axes=["accel_z"], amplitudes=np.zeros(129, np.float32),
+                      mean_position=m.Vector3(), mean_heading=0.0, path_length=0.0)
+    with pytest.raises(ValueError, match="129 amplitudes; the labels take 387"):
+        adapt.on_spectrum(spec)
