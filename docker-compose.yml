@@ -2,7 +2,9 @@
 # zenohd is the router: TLS with client certificates required, and the access rules of the
 # key table (config/zenoh/router-secure.json5, generated: `rca certs router-config`).
 # Every rca service is a Zenoh client of it, from the one image, with its own certificate.
-# Once, before the first start:  rca certs init certs/   (with --sim for the sim profile)
+# Once, before the first start, as the user the services run as (RCA_UID, RCA_GID: default
+# 1000, e.g. export RCA_UID=$(id -u) RCA_GID=$(id -g)):
+#   rca certs init certs/   (with --sim for the sim profile);  mkdir -p sessions models/adapted
 #   (without rca installed: docker run --rm -v "$PWD/certs:/out" rca-nav certs init /out)
 # Each container is handed its own certificate folder only (certs/<vehicle>/<identity>/:
 # its certificate, its key, the CA's certificate); certs/ca/, the CA's key, is mounted nowhere.
@@ -23,11 +25,15 @@ x-rca-service: &rca-service
   image: rca-nav:latest
   build: .
   restart: unless-stopped
+  # not root: the user who owns certs/ (each folder 0700, each key 0600, readable by them
+  # alone), e.g. RCA_UID=$(id -u) RCA_GID=$(id -g) docker compose up
+  user: "${RCA_UID:-1000}:${RCA_GID:-1000}"
   depends_on:
     - zenohd
   ipc: "service:zenohd"           # zenohd's /dev/shm: images go through shared memory
   cap_add: [IPC_LOCK]             # zenoh locks its shared-memory pool's pages (the default
-                                  #   memlock limit, 8 MB, is below the 64 MB pool)
+                                  #   memlock limit, 8 MB, is below the 64 MB pool): the
+                                  #   image's python may take it as a user (Dockerfile)
   environment:
     RCA_ZENOH_CONNECT: tls/zenohd:7448
     RCA_ZENOH_CERTS: /certs

@@ -61,6 +61,9 @@ def open_session(conf: zenoh.Config, endpoints: list[str], wait_s: float | None,
     ``wait_s=None`` keeps trying until ``stop`` is set (a service started
     before its router); otherwise give up after ``wait_s`` seconds.
     """
+    from shared.capabilities import ipc_lock
+
+    ipc_lock()            # zenoh's shared-memory pages may be locked, where it is permitted
     deadline = None if wait_s is None else time.monotonic() + wait_s
     warned = False
     while True:

@@ -19,8 +19,8 @@ class AdaptSettings(Section):
     export_every_s: float = Field(default=30.0, gt=0, description=(
         "s of sensor time between two models handed to the terrain service"))
     keep_models: int = Field(default=50, ge=1, description=(
-        "models it exported kept in the folder (about 2.3 MB each; the oldest go first, the "
-        "one served and those kept with rca adapt save never)"))
+        "models this process exported kept in the folder (about 2.3 MB each; the oldest go "
+        "first, the one served never; saved ones and earlier runs' are not touched)"))
     min_pairs: int = Field(default=20, ge=1, description="patches learnt before the first model")
     steps_per_s: float = Field(default=20.0, gt=0, description=(
         "gradient steps per s of sensor time while it has patches to learn: the bounded rate"))

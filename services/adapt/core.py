@@ -74,6 +74,7 @@ class AdaptCore:
                                             providers=["CPUExecutionProvider"])
         self.out = self.models_dir / settings.folder
         self.out.mkdir(parents=True, exist_ok=True)
+        self._exported: list[Path] = []     # this process's exports, oldest first
         self.reset()
 
     def reset(self) -> None:
@@ -207,16 +208,16 @@ class AdaptCore:
         return self._clock or 0
 
     def _prune(self, keep: Path) -> None:
-        """The oldest exported models beyond ``keep_models`` go; the newest, the one served
-        and the saved ones (named by the user) stay."""
-        stem = Path(self.base).stem
-        exported = sorted((p for p in self.out.glob(f"{stem}-*.onnx")
-                           if re.fullmatch(rf"{re.escape(stem)}-[0-9a-f]{{12}}\.onnx", p.name)),
-                          key=lambda p: p.stat().st_mtime_ns)
+        """Of the models this process exported, the oldest beyond ``keep_models`` go; the
+        newest and the one served stay (and whatever else is in the folder: saved models,
+        earlier runs')."""
         served = self.models_dir / self.serving if self.serving else None
-        for old in exported[:-self.s.keep_models]:
-            if old != keep and old != served:
+        if keep not in self._exported:
+            self._exported.append(keep)
+        for old in list(self._exported)[:-self.s.keep_models]:
+            if old != served:
                 old.unlink(missing_ok=True)
+                self._exported.remove(old)
 
     def on_swapped(self, name: str, answer: str) -> None:
         """The terrain service's answer to serving ``name`` ("" for yes)."""

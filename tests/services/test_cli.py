@@ -95,6 +95,8 @@ def test_compose_services_run_real_rca_commands():
         assert [v for v in svc["volumes"] if "certs" in v] == \
             [f"./certs/${{RCA_VEHICLE_ID:-wheelchair}}/{identity}:/certs:ro"], name
         assert svc["ipc"] == "service:zenohd", name
+        # not root: the owner of certs/, who alone can read its 0700 folders
+        assert svc["user"] == "${RCA_UID:-1000}:${RCA_GID:-1000}", name
         assert command_parser(svc["command"][0]) and \
             {"view": "viewer"}.get(svc["command"][0], svc["command"][0]) in IDENTITIES
         command = svc["command"]
@@ -140,3 +142,13 @@ def test_the_image_carries_every_package_the_project_installs():
     dockerfile = (ROOT / "Dockerfile").read_text()
     for package in (p.rstrip("*") for p in include):
         assert f"COPY {package} ./{package}\n" in dockerfile, package
+
+
+def test_the_image_runs_as_a_user_whose_python_may_only_be_given_ipc_lock():
+    """The last USER is not root, and the interpreter's file capability is CAP_IPC_LOCK,
+    permitted only (no effective bit: a container not given it still starts)."""
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    users = [line.split()[1] for line in dockerfile.splitlines() if line.startswith("USER ")]
+    assert users and users[-1].split(":")[0] not in ("0", "root")
+    # VFS_CAP_REVISION_2 without VFS_CAP_FLAGS_EFFECTIVE; permitted: bit 14, CAP_IPC_LOCK
+    assert "struct.pack('<5I', 0x02000000, 1 << 14, 0, 0, 0)" in dockerfile
