@@ -49,7 +49,7 @@ FRAMES_WAITING = 3                 # frames held for their pose (none comes with
 class AdaptCore:
     INPUTS = {"sensors/camera/info": Input("on_camera_info", keep=1),
               "sensors/camera/image": Input("on_image", keep=1),
-              "state": Input("on_state"),
+              "state": Input("on_state", keep=400),     # 2 s: a learner that lags sheds poses
               "state/spectrum": Input("on_spectrum")}
     OUTPUTS = ("adapt/model",)
     ANSWERS = {"adapt/control": Answer("on_control", urgent=False)}

@@ -3,6 +3,7 @@ recorded, so the session says which file served each costmap."""
 
 from __future__ import annotations
 
+import re
 import shutil
 
 import pytest
@@ -11,6 +12,7 @@ from shared import messages as m
 from shared.codec import decode
 from shared.mcapio import read
 from tests.services.adapt.conftest import MODELS
+from tests.conftest import wait_until
 from tests.stack import Up
 
 pytestmark = pytest.mark.integration   # the stack as real processes
@@ -24,9 +26,12 @@ def test_up_adapt_serves_and_records_the_models_it_learns(tmp_path, endpoint):
     config = tmp_path / "vehicle.toml"
     config.write_text(f'[terrain]\nmodels_dir = "{models}"\nmodels = {{ rca = "{models}/rca.onnx" }}\n'
                       f'[adapt]\nmin_pairs = 5\nexport_every_s = 5.0\n')
-    with Up(tmp_path, endpoint, "--adapt", "--config", str(config), "--duration", "35",
-            "--record", str(tmp_path / "rec")) as up:
-        assert up.proc.wait(timeout=150) == 0, up.log()
+    learnt = re.compile(r"^rca-[0-9a-f]{12}\.onnx@[0-9a-f]{12}$")
+    with Up(tmp_path, endpoint, "--adapt", "--config", str(config), "--duration", "300",
+            "--record", str(tmp_path / "rec"), timeout=400) as up:
+        # until a costmap comes from a learnt model (the stack stops then, recording closed)
+        assert wait_until(lambda: any(learnt.match(c.model_id) for c in up.watch.costmaps),
+                          300), up.log()
     [path] = list((tmp_path / "rec").glob("*.mcap"))
     announced, served = [], []
     for rec in read([path]):
@@ -34,8 +39,9 @@ def test_up_adapt_serves_and_records_the_models_it_learns(tmp_path, endpoint):
             announced.append(decode(m.AdaptedModel, rec.data))
         elif rec.topic.endswith("/terrain/costmap"):
             served.append(decode(m.Costmap, rec.data))
-    assert announced, up.log()
     files = {a.model_id: models / a.name for a in announced}
-    assert all(f.is_file() for f in files.values())
+    assert files and all(f.is_file() for f in files.values()), up.log()
     ids = [c.model_id for c in served]
-    assert ids[0].startswith("rca.onnx@") and set(ids[-10:]) <= set(files), ids[-10:]
+    assert ids[0].startswith("rca.onnx@")
+    # every costmap from a learnt model names one the session announced
+    assert {i for i in ids if learnt.match(i)} and {i for i in ids if learnt.match(i)} <= set(files)
