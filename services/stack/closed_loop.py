@@ -3,8 +3,8 @@
 Deterministic and faster than real time; the same core code the services run,
 built from the same config (``--config``) and wired by the same declarations
 (``shared.wiring.LockStep``).  ``drive(scenario, cfg)`` sends the scenario's goals
-one after the other, as a user would (:class:`GoalSequence`, the user as a
-core), runs until the last is reached (or a time limit) and returns what
+one after the other, as a user would (``services/stack/user.py``, the user as a
+core, the one ``rca up`` runs too), runs until the last is reached (or a time limit) and returns what
 happened.  The evaluation builds on it.
 """
 
@@ -17,35 +17,12 @@ from services.estimator.core import EstimatorCore
 from services.planner.core import PlannerCore
 from services.sim.core import SimCore
 from services.sim.scenario import Scenario
+from services.stack.user import GoalSequence
 from services.terrain.core import TerrainCore
 from shared import geometry
 from shared import messages as m
 from shared.config import VehicleConfig, load_config
-from shared.wiring import Input, LockStep
-
-
-class GoalSequence:
-    """The user: the goals one after the other, the next when the planner reports the last
-    reached; ``done`` once the last is."""
-
-    INPUTS = {"planner/status": Input("on_status")}
-    OUTPUTS = ("goal",)
-
-    def __init__(self, goals):
-        self.pending = list(goals)
-        self.done = False
-
-    def next_goal(self, stamp: int) -> m.Goal:
-        gx, gy = self.pending.pop(0)
-        return m.Goal(header=m.Header(stamp=stamp, frame_id="odom"), point=m.Point2D(x=gx, y=gy))
-
-    def on_status(self, status: m.PlannerStatus) -> m.Goal | None:
-        if status.state != "goal_reached" or self.done:
-            return None
-        if self.pending:
-            return self.next_goal(status.header.stamp)
-        self.done = True
-        return None
+from shared.wiring import LockStep
 
 
 @dataclass
@@ -83,8 +60,9 @@ def drive(scene: Scenario, backend: str | None = None, seed: int = 0, limit_s: f
     loop.tap("planner/status", lambda p: setattr(run, "status", f"{p.state}: {p.reason}"))
     loop.tap("sim/ground_truth", lambda t: run.terrain.append((t.header.stamp, t.terrain_class)))
     loop.tap("sim/ground_truth", lambda t: run.poses.append(geometry.planar(t.pose)))
-    if user.pending:
-        loop.publish(user.next_goal(0))
+    first = user.start(0)
+    if first is not None:
+        loop.publish(first)
     while sim.t_ns < limit_s * 1e9 and not user.done:
         loop.step(sim)
     run.reached = user.done

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import queue
 import signal
 import socket
@@ -140,14 +139,12 @@ class StackRun:
                               start_new_session=True)  # Ctrl-C reaches rca up only
         self.services = [n for n in self.sup.children if n != "router"]
         self.monitor = StackMonitor(services=tuple(self.services))
-        self.goals = list(scene.goals) if scene else []
-        self.target: tuple[float, float] | None = None
-        self.reached, self.t_goal = False, None
+        from services.stack.user import GoalSequence
+
+        self.user = GoalSequence(scene.goals if scene else [])   # the user, as rca eval's
         self.recording = None
         self.codes: dict[str, int | None] = {}
         self.inbox: queue.Queue = queue.Queue()
-        self.resend = False        # the planner restarted: its goal goes out again
-        self.resent_at = 0
 
     def start(self, bus) -> bool:
         """The router, then every service but the sim; the sim once they are all alive."""
@@ -168,38 +165,28 @@ class StackRun:
         return True
 
     def _on(self, name: str | None, msg, goal_pub) -> None:
-        """One watched message: the monitor sees it; the next goal goes out when due."""
-
+        """One watched message: the monitor sees it, and the user (the next goal, when due)."""
         if name is None:
             return
         self.monitor.on(msg, name)
-        if name == "sim/ground_truth" and self.target is None and self.goals:
-            self.target = self.goals.pop(0)
-            self._send(goal_pub, msg.header.stamp)
-        elif name == "planner/status" and self.resend and self.target:
-            # the restarted planner plans without a goal: send it again (twice a second of
-            # sensor time) until its status shows the goal
-            if msg.distance_to_goal is not None:
-                self.resend = False
-                self.say(f"the restarted planner has the goal ({self.target[0]:g}, "
-                         f"{self.target[1]:g}) again")
-            elif msg.header.stamp - self.resent_at > 500_000_000:
-                self.resent_at = msg.header.stamp
-                self._send(goal_pub, msg.header.stamp)
-        elif name == "planner/status" and self.target and self.monitor.truth \
-                and msg.state == "goal_reached":
-            p = self.monitor.truth.pose.position
-            if math.hypot(p.x - self.target[0], p.y - self.target[1]) < 0.5:
-                self.target = None
-                if not self.goals:
-                    self.reached, self.t_goal = True, msg.header.stamp * 1e-9
+        goal = None
+        if name == "sim/ground_truth":
+            self.user.on_truth(msg)
+            goal = self.user.start(msg.header.stamp)
+        elif name == "planner/status":
+            goal = self.user.on_status(msg)
+        if goal is not None:
+            goal_pub.put(goal)
+        while self.user.said:
+            self.say(self.user.said.pop(0))
 
-    def _send(self, goal_pub, stamp: int) -> None:
-        from shared import messages as m
+    @property
+    def reached(self) -> bool:
+        return self.user.done
 
-        assert self.target is not None
-        goal_pub.put(m.Goal(header=m.Header(stamp=stamp, frame_id="odom"),
-                            point=m.Point2D(x=self.target[0], y=self.target[1])))
+    @property
+    def t_goal(self) -> float | None:
+        return None if self.user.reached_at is None else self.user.reached_at * 1e-9
 
     def _done(self, now: float, t_start: float) -> bool:
         args = self.args
@@ -228,12 +215,12 @@ class StackRun:
             if self.inbox.empty() or now - last_print > 0.5:
                 if any(e.startswith("planner exited") and "restarted" in e
                        for e in self.sup.poll()):
-                    self.resend = True
+                    self.user.planner_restarted()
                 if now - last_alive > 2.0:
                     alive, last_alive = set(bus.alive(0.3)), now
                 if now - last_print > (0.5 if tty else 5.0):
                     last_print = now
-                    line = self.monitor.line(alive, goal=self.target)
+                    line = self.monitor.line(alive, goal=self.user.target)
                     print(("\r\033[K" + line) if tty else line, end="" if tty else "\n",
                           flush=True)
             if self._done(now, t_start):
