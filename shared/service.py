@@ -68,6 +68,22 @@ def tool_config(args: argparse.Namespace, prog: str) -> VehicleConfig:
         raise SystemExit(2) from None
 
 
+def ask(args: argparse.Namespace, prog: str, key: str, request, *, timeout: float = 10.0,
+        identity: str = "operator"):
+    """One query from a command-line tool (``prog``, e.g. "rca adapt") as ``identity``: the
+    reply, or None after saying why there is none."""
+    from shared.bus import Bus, RequestError
+
+    cfg = tool_config(args, prog)
+    try:
+        with Bus(cfg, f"{prog.split()[1]}-cli", stats=False, wait_s=3.0,
+                 identity=identity) as bus:
+            return bus.request(key, request, timeout=timeout)
+    except (ConnectionError, RequestError) as exc:
+        print(f"{prog}: {exc}")
+        return None
+
+
 def setup_logging(level: str) -> None:
     logging.basicConfig(level=level, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -8,7 +8,7 @@ import os
 import sys
 
 from shared import messages as m
-from shared.service import add_bus_arguments, run_service, tool_config
+from shared.service import add_bus_arguments, ask, run_service
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -43,14 +43,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _control(args: argparse.Namespace) -> int:
-    from shared.bus import Bus, RequestError
-    cfg = tool_config(args, "rca adapt")
-    req = m.AdaptRequest(header=m.Header(stamp=0), op=args.action, name=args.name)
-    try:
-        with Bus(cfg, "adapt-cli", stats=False, wait_s=3.0, identity="operator") as bus:
-            reply = bus.request("adapt/control", req, timeout=10.0)
-    except (ConnectionError, RequestError) as exc:
-        print(f"rca adapt {args.action}: {exc}")
+    reply = ask(args, "rca adapt", "adapt/control",
+                m.AdaptRequest(header=m.Header(stamp=0), op=args.action, name=args.name))
+    if reply is None:
         return 1
     print(f"from {reply.base_model}; serving {reply.serving or 'the base model'}; "
           f"{reply.pairs} patches learnt, {reply.pending_frames} frames waiting")

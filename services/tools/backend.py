@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from shared import messages as m
-from shared.service import add_bus_arguments, tool_config
+from shared.service import add_bus_arguments, ask
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -18,15 +18,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from shared.bus import Bus, RequestError
-    cfg = tool_config(args, "rca backend")
     req = m.BackendRequest(header=m.Header(stamp=0), op="set" if args.name else "get",
                            backend=args.name, model=args.model)
-    try:
-        with Bus(cfg, "backend-cli", stats=False, wait_s=3.0, identity="operator") as bus:
-            reply = bus.request("terrain/backend", req, timeout=30.0)
-    except (ConnectionError, RequestError) as exc:
-        print(f"rca backend: {exc}")
+    reply = ask(args, "rca backend", "terrain/backend", req, timeout=30.0)
+    if reply is None:
         return 1
     print(f"current: {reply.current}; available: {', '.join(reply.available)}")
     for name, model_id in reply.model_ids.items():

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from shared import messages as m
-from shared.service import add_bus_arguments, tool_config
+from shared.service import add_bus_arguments, ask
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -30,14 +30,9 @@ def run(args: argparse.Namespace) -> int:
         return _info(args.files)
     if args.action == "recover":
         return _recover(args)
-    from shared.bus import Bus, RequestError
-    cfg = tool_config(args, "rca record")
-    try:
-        with Bus(cfg, "record-cli", stats=False, wait_s=3.0, identity="operator") as bus:
-            reply = bus.request("recorder/control",
-                                m.RecorderRequest(header=m.Header(stamp=0), op=args.action))
-    except (ConnectionError, RequestError) as exc:
-        print(f"rca record {args.action}: {exc}")
+    reply = ask(args, f"rca record {args.action}", "recorder/control",
+                m.RecorderRequest(header=m.Header(stamp=0), op=args.action))
+    if reply is None:
         return 1
     state = "recording" if reply.recording else "not recording"
     print(f"{state}; {reply.path or 'no file yet'}; {reply.messages} messages, "

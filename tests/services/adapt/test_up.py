@@ -11,8 +11,8 @@ import pytest
 from shared import messages as m
 from shared.codec import decode
 from shared.mcapio import read
-from tests.services.adapt.conftest import MODELS
 from tests.conftest import wait_until
+from tests.services.adapt.conftest import MODELS
 from tests.stack import Up
 
 pytestmark = pytest.mark.integration   # the stack as real processes
