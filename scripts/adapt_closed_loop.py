@@ -1,0 +1,102 @@
+"""Learning on the vehicle in closed loop: does one adaptation drive make the ride over
+`setts_bypass` smoother?  (docs/adaptation.md; issue: "It helps in closed loop".)
+
+The rules, written before any run:
+
+- **The adaptation drive**: the 38 s field drive over cobbles (``training.confidence.field``,
+  seed 0) in lock-step with the simulator, the estimator, the terrain service and
+  ``rca adapt`` (``[adapt]`` defaults but ``export_every_s = 10``); the model is the last
+  one it exports.  The shipped ``models/rca.onnx`` is the cold model.
+- **The runs**: ``scenarios/setts_bypass.toml``, seeds 0-4, the stack as configured
+  (``rca`` backend, the built-in config), cold and adapted, in lock-step
+  (``evaluation.runs.run_lockstep``), 120 s limit.
+- **The verdict**: the paired difference of PMI z (adapted minus cold) by seed, with the
+  evaluation's bootstrap 95 % interval (``evaluation.statistics.paired``).
+- **Ablation, beside**: the same with the planner's confidence rule off
+  (``[planner] min_confidence = 0``), to show what the learnt cost alone does.
+
+    python scripts/adapt_closed_loop.py [--seeds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def adaptation_drive(models: Path) -> Path:
+    from services.adapt.config import AdaptSettings
+    from services.adapt.core import AdaptCore
+    from services.estimator.core import EstimatorCore
+    from services.sim.core import SimCore
+    from services.stack.adapting import hand_over
+    from services.terrain.backends import make_backend
+    from services.terrain.config import TerrainSettings
+    from services.terrain.core import TerrainCore
+    from shared.camera import PinholeCamera
+    from shared.config import load_config
+    from shared.wiring import LockStep
+    from training.confidence import field
+
+    cfg = load_config(env={})
+    cam = PinholeCamera.from_settings(cfg.camera)
+    s = TerrainSettings(models={"rca": str(models / "rca.onnx")}, models_dir=str(models))
+    terrain = TerrainCore(s, cam, make_backend("rca", s))
+    adapt = AdaptCore(AdaptSettings(export_every_s=10.0), models, cam)
+    sim = SimCore(field({"terrain": "cobbles"}), cfg, seed=0)
+    loop = LockStep([sim, EstimatorCore.from_config(cfg), terrain, adapt])
+    while not sim.route_done:
+        loop.step(sim)
+        hand_over(adapt, terrain)
+    assert adapt.serving, "the adaptation drive exported no model"
+    print(f"adaptation drive: {adapt.learnt} patches, {adapt.exports} models; the last: "
+          f"{adapt.serving}")
+    return models / adapt.serving
+
+
+def main() -> int:
+    from evaluation.runs import run_lockstep
+    from evaluation.statistics import paired
+    from services.sim import scenario as scenarios
+    from shared.config import load_config
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    args = parser.parse_args()
+    scene = scenarios.load("setts_bypass")
+    with tempfile.TemporaryDirectory() as tmp:
+        models = Path(tmp)
+        for name in ("rca.onnx", "rca-labels.onnx"):
+            shutil.copyfile(MODELS / name, models / name)
+        adapted = adaptation_drive(models)
+        for rule, min_confidence in (("as configured", None), ("ablation: confidence off", 0.0)):
+            results = []
+            for label, model in (("cold", models / "rca.onnx"), ("adapted", adapted)):
+                cfg = load_config(env={})
+                cfg.sections.setdefault("terrain", {})["models"] = {"rca": str(model)}
+                if min_confidence is not None:
+                    cfg.sections.setdefault("planner", {})["min_confidence"] = min_confidence
+                for seed in range(args.seeds):
+                    r = run_lockstep(scene, "rca", seed, cfg, 120.0)
+                    results.append(dataclasses.replace(r, backend=label))
+                    print(f"  {rule:26s} {label:8s} seed {seed}: reached {r.reached}, "
+                          f"{r.time_s:5.1f} s, path x{r.path_ratio:.2f}, PMI z "
+                          f"{r.pmi['z']:.2f}, cobbles under a wheel "
+                          f"{100 * r.wheel_share.get('cobbles', 0.0):.1f} %")
+            d = paired(results, reference="adapted")[scene.name]["cold"]
+            z = d["PMI z"]
+            print(f"{rule}: PMI z adapted - cold {z['diff']:+.2f} [{z['low']:+.2f}, "
+                  f"{z['high']:+.2f}] over {z['n']} seeds: {z['verdict']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
