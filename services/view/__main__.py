@@ -11,7 +11,10 @@ opens the useful panels.
 
 With ``--allow-publish`` the app may publish a goal or an estop (``ClientPublish``) on
 the channels ``/rca/goal`` and ``/rca/estop`` (JSON: ``{"x": .., "y": ..}`` in odom, or
-``{"heading": rad}``; ``{"engaged": true}``), stamped in the stack's sensor time.  On the
+``{"heading": rad}``; ``{"engaged": true}``), stamped in the stack's sensor time.  After an
+estop, the view asks the base's latched state (``base/estop``) until it matches and says
+so on ``/rca/estop/confirmation`` (JSON: ``confirmed``, ``engaged``, ``reason``, the base's
+``stamp``, or ``error``), so the app shows what the base did, not what was asked.  On the
 secure bus they are put as this process's identity: ``viewer`` (the default) may put
 neither; ``--identity user`` lets the app drive.  It listens on 127.0.0.1 unless
 ``--host`` says otherwise: reach it from another machine through an SSH tunnel
@@ -36,6 +39,8 @@ from shared.service import add_bus_arguments
 log = logging.getLogger("rca.view")
 
 CLIENT_TOPICS = ("/rca/goal", "/rca/estop")
+CONFIRMATION = "/rca/estop/confirmation"
+CONFIRM_TRIES, CONFIRM_TIMEOUT = 8, 0.25     # s per ask: the base latches as the put lands
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -109,6 +114,9 @@ class View:
         self._limits = {"camera_hz": Decimator(args.camera_hz),
                         "state_hz": Decimator(args.state_hz), None: Decimator(None)}
         self._client_channels: dict[int, str] = {}
+        self._confirmation = foxglove.Channel(CONFIRMATION, message_encoding="json",
+                                              context=self.ctx)
+        self._to_confirm: queue.Queue = queue.Queue()
         self.server = foxglove.start_server(
             name="rca", host=args.host, port=args.port, context=self.ctx,
             capabilities=[Capability.ClientPublish] if args.allow_publish else [],
@@ -117,6 +125,9 @@ class View:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rca-view-map", daemon=True)
         self._thread.start()
+        self._confirmer = threading.Thread(target=self._confirm_loop, name="rca-view-confirm",
+                                           daemon=True)
+        self._confirmer.start()
         for key, limit in VIEWED.items():
             keep = 1 if limit == "camera_hz" else None
             bus.subscribe(key, lambda msg, key=key, limit=limit: self._on(key, limit, msg),
@@ -160,10 +171,40 @@ class View:
             log.warning("view: refused from the app: %s", exc)
             return
         self._pubs[key].put(msg)
+        if key == "estop":
+            self._to_confirm.put(msg)
+
+    def _confirm_loop(self) -> None:
+        """Each estop the app sent, confirmed by the base's latched state (asked here, never
+        on the server's or the bus's threads)."""
+        while (sent := self._to_confirm.get()) is not None:
+            self._confirmation.log(self.confirmation(sent))
+
+    def confirmation(self, sent: m.EStop) -> dict:
+        """What the base says after ``sent``: asked until its latched state matches."""
+        from shared.bus import RequestError
+
+        error, reply = "", None
+        for _ in range(CONFIRM_TRIES):
+            try:
+                reply = self.bus.request("base/estop", m.EStopQuery(
+                    header=m.Header(stamp=self.bus.sensor_now)), timeout=CONFIRM_TIMEOUT)
+            except (RequestError, ConnectionError, TimeoutError) as exc:
+                error = str(exc)
+                continue
+            if reply.engaged == sent.engaged:
+                break
+            self._stop.wait(CONFIRM_TIMEOUT)
+        if reply is None:
+            return {"confirmed": False, "requested": sent.engaged, "error": error}
+        return {"confirmed": reply.engaged == sent.engaged, "requested": sent.engaged,
+                "engaged": reply.engaged, "reason": reply.reason, "stamp": reply.header.stamp}
 
     def close(self) -> None:
         self._stop.set()
+        self._to_confirm.put(None)
         self._thread.join(timeout=2.0)
+        self._confirmer.join(timeout=CONFIRM_TRIES * CONFIRM_TIMEOUT + 1.0)
         self.server.stop()
 
 

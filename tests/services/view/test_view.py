@@ -42,7 +42,8 @@ def _messages(stamp: int) -> list[tuple[str, m.Message]]:
 
 async def _session(port: int, publish, goals) -> dict:
     """Connect, wait for the advertised channels, subscribe to three, read a message of
-    each, then publish a goal as the app would."""
+    each, then publish a goal as the app would, then an estop, and read the base's
+    confirmation."""
     # close_timeout: the server does not always answer the close frame, and the client
     # would wait its default 10 s for it (half the runs here took 12 s, not 2)
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
@@ -53,7 +54,7 @@ async def _session(port: int, publish, goals) -> dict:
         deadline = loop.time() + 30
         wanted = ("rca/wheelchair/sensors/camera/image", "rca/wheelchair/terrain/costmap",
                   "/tf")
-        advertised = (*wanted, "rca/wheelchair/planner/path/scene")
+        advertised = (*wanted, "rca/wheelchair/planner/path/scene", "/rca/estop/confirmation")
         while not all(w in channels for w in advertised):
             publish()
             try:
@@ -84,7 +85,24 @@ async def _session(port: int, publish, goals) -> dict:
             await ws.send(b"\x01" + struct.pack("<I", 7) + body)
             if await asyncio.to_thread(wait_until, lambda: bool(goals), 0.2):
                 break
-        return {"info": info, "channels": channels, "got": got, "wanted": wanted}
+        # an estop from the app, and what the base says to it
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 9, "channelId": channels["/rca/estop/confirmation"]["id"]}]}))
+        await ws.send(json.dumps({"op": "advertise", "channels": [
+            {"id": 8, "topic": "/rca/estop", "encoding": "json", "schemaName": "rca.EStop"}]}))
+        confirmation = None
+        while confirmation is None:
+            await ws.send(b"\x01" + struct.pack("<I", 8) + json.dumps({"engaged": True}).encode())
+            try:
+                raw = await asyncio.wait_for(ws.recv(), 1.0)
+            except TimeoutError:
+                assert loop.time() < deadline + 30, "no confirmation of the estop"
+                continue
+            if isinstance(raw, bytes) and raw[0] == 0x01 and \
+                    struct.unpack_from("<I", raw, 1)[0] == 9:
+                confirmation = json.loads(raw[13:])
+        return {"info": info, "channels": channels, "got": got, "wanted": wanted,
+                "confirmation": confirmation}
 
 
 def test_a_foxglove_client_sees_the_channels_and_live_messages_and_can_send_a_goal():
@@ -100,9 +118,14 @@ def test_a_foxglove_client_sees_the_channels_and_live_messages_and_can_send_a_go
         with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
             goals: list[m.Goal] = []
             bus.subscribe("goal", goals.append)
+            latched: list[m.EStop] = []                  # the tester is the base: it latches
+            bus.subscribe("estop", latched.append)
+            bus.queryable("base/estop", lambda q: m.EStop(
+                header=m.Header(stamp=stamp[0]), engaged=bool(latched) and latched[-1].engaged,
+                reason=latched[-1].reason if latched else ""))
+            stamp = [1_000_000_000]
             pubs = {k: bus.publisher(k) for k, _ in _messages(0)}
             assert wait_until(lambda: all(p.matched for p in pubs.values()), 20)
-            stamp = [1_000_000_000]
 
             def publish():
                 stamp[0] += 600_000_000               # past the camera decimation (2 Hz)
@@ -126,3 +149,7 @@ def test_a_foxglove_client_sees_the_channels_and_live_messages_and_can_send_a_go
     assert goals[-1].point.x == pytest.approx(4.5) and goals[-1].point.y == pytest.approx(-1.0)
     # stamped in the stack's sensor time (the newest stamp the view saw), not the wall clock
     assert 1_000_000_000 < goals[-1].header.stamp <= stamp[0]
+    # the base's answer to the app's estop, not an echo of the request
+    c = out["confirmation"]
+    assert c["confirmed"] is True and c["engaged"] is True and c["requested"] is True
+    assert c["reason"] == "from Foxglove" and c["stamp"] >= 1_000_000_000
