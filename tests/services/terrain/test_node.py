@@ -29,7 +29,8 @@ def models(tmp_path):
 
 def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
     config = tmp_path / "vehicle.toml"
-    config.write_text(f'[terrain]\nbackend = "rca"\n[terrain.models]\nrca = "{models["rca"]}"\n'
+    config.write_text(f'[terrain]\nbackend = "rca"\nmodels_dir = "{tmp_path}"\n'
+                      f'[terrain.models]\nrca = "{models["rca"]}"\n'
                       f'semantic = "{models["semantic"]}"\n')
     procs = [subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL)]
     try:
@@ -63,13 +64,16 @@ def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
             # the frame after the last rca map got the first semantic one: none lost at the swap
             assert after[switch].header.stamp - after[switch - 1].header.stamp == 200_000_000
 
-            # refusals: unknown backend, bad model; the current backend keeps serving
+            # refusals: unknown backend, bad model, a path; the current backend keeps serving
             bad = tmp_path / "bad.onnx"
             bad.write_bytes(b"garbage")
             req = m.BackendRequest(header=m.Header(stamp=0), op="set", backend="lidar")
             with pytest.raises(RequestError, match="unknown backend 'lidar'"):
                 bus.request("terrain/backend", req)
             with pytest.raises(RequestError, match="onnxruntime can open"):
+                bus.request("terrain/backend", req.model_copy(update={
+                    "backend": "rca", "model": "bad.onnx"}))
+            with pytest.raises(RequestError, match="not by a path"):
                 bus.request("terrain/backend", req.model_copy(update={
                     "backend": "rca", "model": str(bad)}))
             reply = bus.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=0)))
