@@ -53,6 +53,13 @@ class PinholeCamera:
         return cls(info.k, info.d, info.width, info.height,
                    geometry.transform(r, tr.translation.as_array()))
 
+    def same_as(self, other: PinholeCamera) -> bool:
+        """The same intrinsics, distortion, size and mount (what a new ``camera/info``
+        must change before anything computed from the camera is made again)."""
+        return (np.allclose(self.k, other.k) and np.allclose(self.d, other.d)
+                and np.allclose(self.base_from_camera, other.base_from_camera)
+                and (self.width, self.height) == (other.width, other.height))
+
     def scaled(self, factor: int) -> PinholeCamera:
         """The same camera on an image ``factor`` times smaller (a decode at reduced scale):
         focal lengths and the principal point scale (pixel centres at +0.5), distortion,

@@ -35,7 +35,7 @@ import numpy as np
 from services.adapt.config import AdaptSettings
 from shared import messages as m
 from shared.camera import PinholeCamera
-from shared.config import VehicleConfig
+from shared.config import Limits, VehicleConfig
 from shared.geometry import quat_to_matrix
 from shared.wiring import TIME_JUMP_NS, Answer, Input
 
@@ -59,13 +59,15 @@ class AdaptCore:
         from services.terrain.config import TerrainSettings
         return cls(cfg.section("adapt", AdaptSettings),
                    cfg.section("terrain", TerrainSettings).models_dir,
-                   PinholeCamera.from_settings(cfg.camera))
+                   PinholeCamera.from_settings(cfg.camera), cfg.limits)
 
-    def __init__(self, settings: AdaptSettings, models_dir: str | Path, camera: PinholeCamera):
+    def __init__(self, settings: AdaptSettings, models_dir: str | Path, camera: PinholeCamera,
+                 limits: Limits | None = None):
         import onnxruntime as ort
 
         from services.terrain.contract import model_in
         self.s, self.camera = settings, camera
+        self.limits = limits or Limits()
         self.models_dir = Path(models_dir)
         self.base = model_in(models_dir, settings.model)     # refused here if it is not there
         opts = ort.SessionOptions()
@@ -107,10 +109,9 @@ class AdaptCore:
     # --- inputs -------------------------------------------------------------------------
 
     def on_camera_info(self, info: m.CameraInfo) -> None:
+        self.limits.check_image(info.width, info.height)    # before anything is allocated
         cam = PinholeCamera.from_info(info)
-        if not (np.allclose(cam.k, self.camera.k) and np.allclose(cam.d, self.camera.d)
-                and (cam.width, cam.height) == (self.camera.width, self.camera.height)
-                and np.allclose(cam.base_from_camera, self.camera.base_from_camera)):
+        if not cam.same_as(self.camera):
             self.camera = self.pairs.camera = cam
 
     def on_image(self, image: m.Image) -> None:

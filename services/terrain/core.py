@@ -110,10 +110,7 @@ class TerrainCore:
     def on_camera_info(self, info: m.CameraInfo) -> None:
         self.limits.check_image(info.width, info.height)    # before anything is allocated
         cam = PinholeCamera.from_info(info)
-        same = (np.allclose(cam.k, self.camera.k) and np.allclose(cam.d, self.camera.d)
-                and np.allclose(cam.base_from_camera, self.camera.base_from_camera)
-                and (cam.width, cam.height) == (self.camera.width, self.camera.height))
-        if not same:
+        if not cam.same_as(self.camera):
             self.set_camera(cam)
 
     def on_points(self, msg: m.PointCloud) -> None:

@@ -161,8 +161,12 @@ def test_the_newest_models_are_kept_and_the_one_served(models):
     assert kept == sorted(Path(n).name for n in [names[0], *names[-2:]])
 
 
-def test_a_spectrum_the_labels_cannot_take_is_refused(models):
+def test_a_spectrum_the_labels_cannot_take_or_a_huge_camera_is_refused(models):
     _, adapt = stack(models)
+    huge = CAM.to_info(m.Header(stamp=1)).model_copy(update={"width": 60000, "height": 60000})
+    with pytest.raises(ValueError, match="max_image_pixels"):
+        adapt.on_camera_info(huge)
+    assert (adapt.camera.width, adapt.camera.height) == (1280, 1024)
     spec = m.Spectrum(header=m.Header(stamp=1), start_stamp=0, end_stamp=1, sample_rate_hz=200,
                       window=256, axes=["accel_z"], amplitudes=np.zeros(129, np.float32),
                       mean_position=m.Vector3(), mean_heading=0.0, path_length=0.0)
