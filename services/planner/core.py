@@ -41,6 +41,7 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from functools import partial
@@ -143,6 +144,7 @@ class PlannerCore:
         self._half_track = float(np.abs(self._wheel_xy[:, 1]).max())
         self._footprints: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._states: list[m.VehicleState] = []
+        self._held_points: m.PointCloud | None = None   # a scan newer than every state
         self.state: m.VehicleState | None = None
         self.goal: m.Goal | None = None
         self.estop = EStopLatch(self.limits.estop_release_window)
@@ -198,19 +200,30 @@ class PlannerCore:
             return []
         return self._stop(self.state.header.stamp, self.estop_reason, dt=1.0 / self.s.rate_hz)
 
-    def _state_at(self, stamp: int) -> m.VehicleState | None:
-        """The state at or just before ``stamp`` (the oldest kept if none; None before any)."""
-        for st in reversed(self._states):
-            if st.header.stamp <= stamp:
-                return st
-        return self._states[0] if self._states else None
+    def _pose3_at(self, stamp: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The state's position and orientation at ``stamp``: interpolated between the
+        states on either side of it (exact where a state has that stamp), the nearest kept
+        one where ``stamp`` is outside them; None before any state."""
+        states = self._states
+        if not states:
+            return None
+        i = bisect.bisect_left(states, stamp, key=lambda st: st.header.stamp)
+        if i == len(states) or i == 0 or states[i].header.stamp == stamp:
+            nearest = states[min(i, len(states) - 1)]
+            return nearest.position.as_array(), nearest.orientation.as_array()
+        before, after = states[i - 1], states[i]
+        t = (stamp - before.header.stamp) / (after.header.stamp - before.header.stamp)
+        p0, p1 = before.position.as_array(), after.position.as_array()
+        return p0 + t * (p1 - p0), np.array(geometry.slerp(
+            before.orientation.as_array(), after.orientation.as_array(), t))
 
     def _pose_at(self, stamp: int):
-        """The state pose (x, y, yaw) at or just before ``stamp``, as ``_state_at``."""
-        found = self._state_at(stamp)
+        """The planar pose (x, y, yaw) at ``stamp``, as ``_pose3_at``."""
+        found = self._pose3_at(stamp)
         if found is None:
             return None
-        return found.position.x, found.position.y, geometry.yaw_of(found.orientation.as_array())
+        position, q = found
+        return float(position[0]), float(position[1]), geometry.yaw_of(q)
 
     def on_costmap(self, cm: m.Costmap) -> list[m.Message]:
         """Fuse a costmap into the memories.  Where it carries a confidence layer, ground
@@ -259,13 +272,24 @@ class PlannerCore:
         below it) or a return in it stands more than ``obstacle_height`` above the lowest
         ground around it (a flowerbed's canopy, a wall)."""
         self.limits.check_points(len(pc.points))
-        st = self._state_at(pc.header.stamp)
-        pts = np.asarray(pc.points, np.float64)
-        if st is None or not len(pts):
+        if not self._states or self._states[-1].header.stamp < pc.header.stamp:
+            self._held_points = pc          # fused once the state of its stamp is known
             return
-        p = st.position
-        world = pts @ geometry.quat_to_matrix(st.orientation.as_array()).T + (p.x, p.y, p.z)
-        self._recentre(p.x, p.y)
+        self._fuse_points(pc)
+
+    def _fuse_points(self, pc: m.PointCloud) -> None:
+        """``on_points`` for a scan whose stamp the states reach.  The scan is placed with
+        the pose at its own stamp: a lidar is faster than the estimator, and 20-60 ms of
+        pitch on gravel is a few degrees, which at 5 m moves a ring of returns by more than
+        ``max_step`` and walls off the way with steps nobody could see (the bus showed it;
+        the lock-step loop, whose states come first, did not)."""
+        pose = self._pose3_at(pc.header.stamp)
+        pts = np.asarray(pc.points, np.float64)
+        if pose is None or not len(pts):
+            return
+        p, q = pose
+        world = pts @ geometry.quat_to_matrix(q).T + p
+        self._recentre(float(p[0]), float(p[1]))
         g = self.ground
         r, c, inside = g.cells(world[:, 0], world[:, 1])
         if not inside.any():
@@ -342,6 +366,10 @@ class PlannerCore:
         self._states.append(st)
         if len(self._states) > 400:
             del self._states[:200]
+        held = self._held_points
+        if held is not None and held.header.stamp <= st.header.stamp:
+            self._held_points = None
+            self._fuse_points(held)
         stamp = st.header.stamp
         period = int(1e9 / self.s.rate_hz)
         if self._next_cycle is None:

@@ -339,3 +339,33 @@ def test_the_estop_stops_it_at_once_and_an_unknown_one_counts_as_engaged():
     w.core.on_estop(m.EStop(header=m.Header(stamp=w.t), engaged=False))
     w.step(1.0)
     assert w.statuses[-1].state == "driving"
+
+
+def test_a_scan_is_placed_with_the_pose_at_its_own_stamp():
+    """A lidar scan reaches the planner before the state of its stamp (the estimator comes
+    later on the bus).  With the chair pitching on rough ground, placing it with the last
+    state's attitude tilts flat ground by the pitch since then and walls the way off with
+    steps; the scan waits for the states around its stamp and takes the pose between them."""
+    core = PlannerCore()
+
+    def state(stamp: int, pitch: float) -> m.VehicleState:
+        return m.VehicleState(header=m.Header(stamp=stamp, frame_id="odom"),
+                              position=m.Vector3(x=0.05 * stamp / 1e9),
+                              orientation=m.Quaternion.from_array(
+                                  geometry.rpy_to_quat(0, pitch, 0)),
+                              angular_velocity=m.Vector3(), linear_acceleration=m.Vector3())
+
+    pitch = math.radians(1.5)                 # in 40 ms: a castor's jolt on coarse gravel
+    scan_stamp, x_then = 20_000_000, 0.05 * 0.02
+    bx, by = np.meshgrid(np.arange(0.5, 6.0, 0.05), np.arange(-2.0, 2.0, 0.05))
+    flat = np.column_stack([bx.ravel(), by.ravel(), np.zeros(bx.size)])   # odom z = 0
+    r = geometry.quat_to_matrix(geometry.rpy_to_quat(0, pitch / 2, 0))    # halfway
+    body = (flat - [x_then, 0.0, 0.0]) @ r                                 # as the lidar saw it
+    core.on_state(state(0, 0.0))
+    core.on_points(m.PointCloud(header=m.Header(stamp=scan_stamp),
+                                points=body.astype(np.float32)))
+    assert not np.isfinite(core.ground.value).any()      # held: no state at its stamp yet
+    core.on_state(state(40_000_000, pitch))
+    ground = core.ground.value[np.isfinite(core.ground.value)]
+    assert ground.size > 1000 and np.abs(ground).max() < 0.005
+    assert not (core.obstacle.value == 1.0).any()

@@ -43,10 +43,8 @@ def test_the_stack_drives_to_the_goal_without_touching_a_curb(endpoint, tmp_path
             assert wait_until(lambda: goal.matched, 10)      # the planner hears it
             goal.put(m.Goal(header=m.Header(stamp=0, frame_id="odom"),
                             point=m.Point2D(x=12.0, y=2.0)))
-            # 12 s of driving as a rule; in about 1 run of 10 on the bus the chair dithers on
-            # the gravel beside the kerb for some 40 s first (a planner defect the lock-step
-            # loop does not show: docs/reliability.md's open list), so the bound is wide
-            assert wait_until(lambda: any(s.state == "goal_reached" for s in status), 150)
+            # 12 s of driving (the bound was 150 s while scans were placed with a stale pose)
+            assert wait_until(lambda: any(s.state == "goal_reached" for s in status), 60)
             assert not any(t.blocked for t in truth)
             assert abs(truth[-1].pose.position.x - 12.0) < 0.5
             assert max(abs(c.twist.linear.x) for c in cmds) <= 1.0
