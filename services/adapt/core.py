@@ -74,6 +74,7 @@ class AdaptCore:
         opts.intra_op_num_threads = settings.threads
         self._labels = ort.InferenceSession(model_in(models_dir, settings.labels), opts,
                                             providers=["CPUExecutionProvider"])
+        self._spectrum_width = self._labels.get_inputs()[0].shape[1]   # amplitudes it takes
         self.out = self.models_dir / settings.folder
         self.out.mkdir(parents=True, exist_ok=True)
         self._exported: list[Path] = []     # this process's exports, oldest first
@@ -143,10 +144,9 @@ class AdaptCore:
 
     def on_spectrum(self, spec: m.Spectrum) -> m.AdaptedModel | None:
         now = spec.header.stamp
-        want = self._labels.get_inputs()[0].shape[1]
-        if len(spec.amplitudes) != want:
+        if len(spec.amplitudes) != self._spectrum_width:
             raise ValueError(f"a spectrum of {len(spec.amplitudes)} amplitudes; the labels "
-                             f"take {want}")
+                             f"take {self._spectrum_width}")
         if self._clock is not None and now < self._clock - TIME_JUMP_NS:
             self._start_over_in_time()      # a restarted sim or replay: what it learnt stays
         got = self.pairs.on_window(spec.start_stamp, spec.mean_position.as_array(),
