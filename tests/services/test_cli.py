@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.cli import COMMANDS, command_parser
+from services.cli import COMMANDS, command_parser, main
 from shared import messages as m
 from shared.bus import Bus
 from shared.keys import IDENTITIES
@@ -36,9 +36,12 @@ def test_help_lists_every_command():
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
-def test_every_command_has_help(name):
-    out = rca(name, "--help")
-    assert out.returncode == 0 and f"rca {name}" in out.stdout
+def test_every_command_has_help(name, capsys):
+    """In this process (``rca --help`` above runs the entry point itself): a process per
+    command cost half a second each."""
+    with pytest.raises(SystemExit) as done:
+        main([name, "--help"])
+    assert done.value.code == 0 and f"rca {name}" in capsys.readouterr().out
 
 
 def test_vehicle_side_commands_never_import_torch():
