@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shared import messages as m
+
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
@@ -62,7 +64,7 @@ def learner(models: Path):
                      PinholeCamera.from_settings(load_config(env={}).camera))
 
 
-def feed(core, key: str, msg) -> object:
+def feed(core, key: str, msg) -> m.AdaptedModel | None:
     handler = {"sensors/camera/info": core.on_camera_info, "sensors/camera/image": core.on_image,
                "state": core.on_state, "state/spectrum": core.on_spectrum}.get(key)
     return handler(msg) if handler else None
@@ -71,7 +73,7 @@ def feed(core, key: str, msg) -> object:
 def time_to_useful(messages: list, models: Path) -> None:
     import torch
 
-    from services.terrain.contract import load
+    from services.terrain.contract import CostHead, load
     from shared.comfort import RIDE_FULL_SCALE
     from training.adapt import HeadAdapter
 
@@ -83,7 +85,9 @@ def time_to_useful(messages: list, models: Path) -> None:
             exported.append(out)
     cpu = time.process_time() - cpu0
     sensor_s = messages[-1][1].header.stamp / 1e9
-    ride = load(str(models / "rca.onnx")).head.ride
+    head = load(str(models / "rca.onnx")).head
+    assert isinstance(head, CostHead) and head.ride is not None, "rca.onnx has no ride map"
+    ride = head.ride
 
     def served(model: Path, x: np.ndarray) -> float:
         with torch.no_grad():

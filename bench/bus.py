@@ -46,7 +46,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def make_message(kind: str, stamp: int) -> m.Message:
+def make_message(kind: str, stamp: int) -> m.Stamped:
     header = m.Header(stamp=stamp, frame_id="base_link")
     if kind == "imu":
         return m.Imu(header=header, angular_velocity=m.Vector3(x=0.01, y=-0.02, z=0.003),
@@ -163,6 +163,7 @@ def run_case(bus: Bus, endpoint: str, kind: str, mode: str, count: int, rate: fl
     if rate:
         cmd.append("--paced")
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
     try:
         assert child.stdout.readline().strip() == "ready"
         time.sleep(0.8)  # let the subscription reach the sender

@@ -34,7 +34,8 @@ def main() -> int:
     t_start = time.perf_counter()
     for i, msg in enumerate(messages):
         t0 = time.perf_counter()
-        out = core.on_imu(msg) if isinstance(msg, m.Imu) else core.on_odom(msg)
+        out = core.on_imu(msg) if isinstance(msg, m.Imu) else \
+            core.on_odom(msg)  # type: ignore[arg-type]   # a Ride gives Imu and Odometry only
         latency[i] = time.perf_counter() - t0
         outputs += len(out)
     wall = time.perf_counter() - t_start

@@ -28,7 +28,9 @@ def measure(cycles: int) -> dict[str, np.ndarray]:
     core.on_goal(m.Goal(header=m.Header(stamp=0, frame_id="odom"), point=m.Point2D(x=50, y=3)))
     px, py = np.meshgrid(np.arange(0.3, 6, 0.1), np.arange(-3, 3.01, 0.1))
     period = 50_000_000
-    full, scoring, route = [], [], []
+    full: list[float] = []
+    scoring: list[float] = []
+    route: list[float] = []
     x = 0.0
     for i in range(cycles + 20):
         t = (i + 1) * period

@@ -29,6 +29,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,6 +75,12 @@ def send(endpoint: str, certs: str, size: int, count: int, kill_after: float | N
         time.sleep(kill_after)
         proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=600)
+
+
+def unfinished(endpoint: str, certs: str, size: int) -> None:
+    """One put killed halfway, and a second for the router to deal with what it holds."""
+    send(endpoint, certs, size, 1, kill_after=0.5)
+    time.sleep(1.0)
 
 
 class ChairSpeed:
@@ -135,11 +143,10 @@ def main() -> int:
                 start = watch.mark()
                 time.sleep(5.0)
                 speeds["before"] = watch.since(start)
-            phases = [("baseline", lambda: send(endpoint, str(certs), 200 << 10,
+            phases: list[tuple[str, Callable[[], None]]] = [("baseline", lambda: send(endpoint, str(certs), 200 << 10,
                                                 size * args.count // (200 << 10))),
                       ("oversized", lambda: send(endpoint, str(certs), size, args.count)),
-                      ("unfinished", lambda: (send(endpoint, str(certs), size, 1,
-                                                   kill_after=0.5), time.sleep(1.0)))]
+                      ("unfinished", partial(unfinished, endpoint, str(certs), size))]
             for name, phase in phases:
                 start, t0 = (watch.mark() if watch else 0), time.monotonic()
                 phase()

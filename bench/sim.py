@@ -15,13 +15,14 @@ import re
 import subprocess
 import sys
 import time
+from typing import Any
 
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.sim.snapshot import drive_towards_goal
 from shared.config import load_config
 
-CASES = [("dynamics and sensors, no camera", dict(render=False)),
+CASES: list[tuple[str, dict[str, Any]]] = [("dynamics and sensors, no camera", dict(render=False)),
          ("with the camera, raw rgb8", dict()),
          ("with the camera, JPEG q90", dict(jpeg_quality=90))]
 TARGETS = {"with the camera, raw rgb8": 15.0, "with the camera, JPEG q90": 10.0}

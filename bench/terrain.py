@@ -110,6 +110,7 @@ def main() -> int:
                   f"{(p50['shipped'] + p50['shipped again']) / 2 / p50['baseline']:.2f}")
         print(f"  stand-in CNN, {Path(model).stat().st_size} bytes (64x64 input):")
         batched = make_backend("rca", s)
+        assert isinstance(batched, ModelBackend)
         core = TerrainCore(s, camera, batched)
         measure(core, raw[:10], pubs)                                    # warm up
         results = {"batched, raw rgb8": measure(core, raw, pubs),

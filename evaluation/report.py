@@ -42,7 +42,7 @@ def _in_words(pairs: dict, names: list[str]) -> list[str]:
     for scene in names:
         parts = []
         for base, rows in pairs.get(scene, {}).items():
-            said = {}
+            said: dict[str, list[str]] = {}
             for a in ("z", "roll", "pitch"):
                 v = rows.get(f"PMI {a}", {}).get("verdict", "n/a")
                 said.setdefault(words.get(v, v), []).append(a)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import numpy as np
 
 from services.sim.core import wheel_share
 from shared import geometry
+from shared import messages as m
 from shared.comfort import ride_measures, session_pmi, vdv, weighted_rms
 
 SCENES = ("scene1_curb_ramp", "scene2_tactile", "scene3_grass_shortcut",
@@ -170,15 +172,19 @@ def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
     every message, as the recorder would write it; ``video``: an MP4 of the run."""
     from services.stack.closed_loop import drive
 
-    sinks = []
+    sinks: list[Callable[[str, m.Message], object]] = []
     writer = film = None
     if record is not None:
         from shared.codec import encode
         from shared.mcapio import SessionWriter
 
-        writer = SessionWriter(record, cfg.vehicle_id)
-        sinks.append(lambda key, msg: writer.add(writer.keys[key], encode(msg),
-                                                 msg.header.stamp))
+        writer = session = SessionWriter(record, cfg.vehicle_id)
+
+        def record_one(key: str, msg: m.Message) -> None:
+            assert isinstance(msg, m.Stamped)        # every key of a run is
+            session.add(session.keys[key], encode(msg), msg.header.stamp)
+
+        sinks.append(record_one)
     if video is not None:
         from evaluation.video import RunVideo
         from services.sim.core import SimCore

@@ -32,7 +32,7 @@ def summarise(results: list[RunResult]) -> dict:
     metrics = ("time_s", "path_ratio", "min_clearance_m", "peak_accel", "peak_jerk")
     for r in results:
         out.setdefault(r.scene, {}).setdefault(r.backend, []).append(r)
-    table = {}
+    table: dict[str, dict[str, dict]] = {}
     for scene, by_backend in out.items():
         for backend, runs in by_backend.items():
             row: dict = {"runs": len(runs), "success": sum(r.success for r in runs)}

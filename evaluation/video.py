@@ -31,7 +31,7 @@ class RunVideo:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.size = (CAMERA[0] + SIDE, CAMERA[1])
-        self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), FPS,
+        self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), FPS,
                                       self.size)
         if not self.writer.isOpened():
             raise RuntimeError(f"{self.path}: OpenCV cannot write MP4 here")

@@ -55,6 +55,7 @@ def main() -> None:
         model = onnx_builder.brightness_model(tempfile.mktemp(suffix=".onnx"), gain=4.0)
     s = TerrainSettings(models={args.backend: model} if model else {})
     core = TerrainCore(s, PinholeCamera.from_settings(cfg.camera), make_backend(args.backend, s))
+    assert points is not None, "the sim gave no point cloud in 40 steps"
     core.on_points(points)
     pixels = sim.render_now()
     image_cost, costmap = core.on_image(m.Image.from_array(m.Header(stamp=sim.t_ns), pixels))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 import time
+from typing import Literal
 
 import pytest
 
@@ -19,7 +20,8 @@ def free_port() -> int:
 
 
 def loopback_config(*, listen: str | None = None, connect: str | None = None,
-                    vehicle: str = "wheelchair", mode: str = "peer") -> VehicleConfig:
+                    vehicle: str = "wheelchair", mode: Literal["peer", "client"] = "peer"
+                    ) -> VehicleConfig:
     """Peers link directly (one side listens); ``mode="client"`` goes through a router."""
     cfg = load_config(env={})
     cfg.vehicle_id = vehicle

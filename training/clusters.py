@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -124,8 +125,8 @@ class Clustering:
     """The fitted vehicle-state classifier: spectrum -> Siamese code -> PCA -> k-means."""
 
     net: SpectrumAutoencoder
-    pca: object
-    kmeans: object
+    pca: Any          # sklearn's PCA and KMeans (imported when fitted)
+    kmeans: Any
 
     def codes(self, spectra_z: np.ndarray) -> np.ndarray:
         return predict(self.net.encoder, torch.from_numpy(spectra_z), "cpu").numpy()

@@ -19,7 +19,7 @@ import numpy as np
 
 from services.sim.calibrate import STRIPS
 from services.sim.core import SimCore
-from services.sim.scenario import Scenario
+from services.sim.scenario import Region, Scenario
 from services.sim.terrain import UNSEEN
 from services.terrain.backends import make_backend
 from services.terrain.config import TerrainSettings
@@ -32,7 +32,7 @@ from shared.config import VehicleConfig, load_config
 def field(params: dict) -> Scenario:
     return Scenario(name=f"field_{params['terrain']}", size=(40.0, 16.0), start=(1.0, 8.0, 0.0),
                     background=params["terrain"],
-                    regions=[{"id": "field", "rect": (0.0, 0.0, 40.0, 16.0), **params}],
+                    regions=[Region(id="field", rect=(0.0, 0.0, 40.0, 16.0), **params)],
                     route=[(39.0, 8.0)], route_speed=1.0)
 
 
@@ -42,7 +42,8 @@ def patches(params: dict, cfg: VehicleConfig, model: str, frames: int, every_s: 
     s = TerrainSettings(models={"rca": model})
     core = TerrainCore(s, PinholeCamera.from_settings(cfg.camera), make_backend("rca", s))
     sim = SimCore(field(params), cfg, seed=seed)
-    conf, cost = [], []
+    conf: list[np.ndarray] = []
+    cost: list[np.ndarray] = []
     next_ns = int(2e9)                       # under way first
     while len(conf) < frames and not sim.route_done:
         sim.step()

@@ -21,21 +21,29 @@ from shared.spectra import AXES
 class Labeller(nn.Module):
     """Amplitude spectra N x 387 -> ``label`` N (int64, the class) and ``cost`` N x 1."""
 
+    log_mean: torch.Tensor        # the buffers registered below
+    log_std: torch.Tensor
+    pca_mean: torch.Tensor
+    pca_t: torch.Tensor
+    centres: torch.Tensor
+    means: torch.Tensor
+    axis_scale: torch.Tensor
+    weights: torch.Tensor
+
     def __init__(self, encoder: nn.Module, log_mean, log_std, eps: float, pca_mean,
                  pca_components, centres, table: dict):
         super().__init__()
         self.encoder, self.eps = encoder, float(eps)
-        f32 = dict(dtype=torch.float32)
-        self.register_buffer("log_mean", torch.as_tensor(np.array(log_mean), **f32))
-        self.register_buffer("log_std", torch.as_tensor(np.array(log_std), **f32))
-        self.register_buffer("pca_mean", torch.as_tensor(np.array(pca_mean), **f32))
-        self.register_buffer("pca_t", torch.as_tensor(np.array(pca_components).T, **f32))
-        self.register_buffer("centres", torch.as_tensor(np.array(centres), **f32))
+        self.register_buffer("log_mean", torch.as_tensor(np.array(log_mean), dtype=torch.float32))
+        self.register_buffer("log_std", torch.as_tensor(np.array(log_std), dtype=torch.float32))
+        self.register_buffer("pca_mean", torch.as_tensor(np.array(pca_mean), dtype=torch.float32))
+        self.register_buffer("pca_t", torch.as_tensor(np.array(pca_components).T, dtype=torch.float32))
+        self.register_buffer("centres", torch.as_tensor(np.array(centres), dtype=torch.float32))
         k = len(table["weights"])
         self.register_buffer("means", torch.as_tensor(
-            np.asarray(table["means"]).reshape(k, len(AXES), -1), **f32))
-        self.register_buffer("axis_scale", torch.as_tensor(table["axis_scale"], **f32))
-        self.register_buffer("weights", torch.as_tensor(table["weights"], **f32))
+            np.asarray(table["means"]).reshape(k, len(AXES), -1), dtype=torch.float32))
+        self.register_buffer("axis_scale", torch.as_tensor(table["axis_scale"], dtype=torch.float32))
+        self.register_buffer("weights", torch.as_tensor(table["weights"], dtype=torch.float32))
         self.reference = float(table["reference"])
 
     def forward(self, spectrum):

@@ -14,6 +14,7 @@ import logging
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -135,7 +136,7 @@ class Pipeline:
         codes = fitted.pca.transform(fitted.codes(self.spectra_z))
         assign = fitted.kmeans.predict(codes)
         k3 = KMeans(n_clusters=3, n_init=10, random_state=s.seed).fit(codes[tr])
-        metrics = {"k": k, "visual_clusters": int(len(np.unique(visual)))}
+        metrics: dict[str, Any] = {"k": k, "visual_clusters": int(len(np.unique(visual)))}
         for part, idx in (("train", tr), ("test", self.split.test)):
             rows = self._window_rows(idx)
             rows = rows[(self.ds.columns["purity"][rows] >= PURE) & (self.labels[rows] != "")]
@@ -192,7 +193,7 @@ class Pipeline:
         amplitudes), cost error, and how the cost ranks regions and roughness."""
         cols = self.ds.columns
         test = self.split.test[cols["view"][self.split.test] == "camera"]
-        out = {"spectrum_mse": float(np.mean((pred_s[test] - self.spectra_z[test]) ** 2)),
+        out: dict[str, Any] = {"spectrum_mse": float(np.mean((pred_s[test] - self.spectra_z[test]) ** 2)),
                "cost_mae": float(np.mean(np.abs(pred_c[test] - target[test]))),
                "test_samples": int(len(test))}
         regions = sorted({r for r in cols["region"][test] if r})

@@ -20,6 +20,8 @@ from shared.wiring import CoreNode
 
 
 class PlannerNode(CoreNode):
+    core: PlannerCore
+
     def __init__(self, bus, core: PlannerCore):
         self._pending: tuple[Callable[[], Route | None], int] | None = None
         self._wake = threading.Condition()

@@ -81,7 +81,7 @@ class Ros2Bridge:
             entity += 1
         bus.add_counters(lambda: {"refused_from_ros": self.refused})
 
-    def _publish(self, key: str, msg: m.Message) -> None:
+    def _publish(self, key: str, msg: m.Stamped) -> None:
         from services.ros2 import bridge as b
 
         for zpub, rostype, convert, gid in self._pubs[key]:
@@ -112,8 +112,9 @@ class Ros2Bridge:
     def close(self) -> None:
         for token in self._tokens:
             token.undeclare()
-        for zpub, *_ in self._pubs.values():
-            zpub.undeclare()
+        for pubs in self._pubs.values():
+            for zpub, *_ in pubs:
+                zpub.undeclare()
 
 
 def run(args: argparse.Namespace) -> int:

@@ -28,7 +28,7 @@ import numpy as np
 
 from services.estimator.core import EstimatorCore
 from services.sim.core import SimCore
-from services.sim.scenario import Scenario
+from services.sim.scenario import Region, Scenario
 from shared.comfort import vdv, weighted_rms
 from shared.config import VehicleConfig
 from shared.wiring import LockStep
@@ -72,7 +72,7 @@ class Feel:
 def strip(params: dict, speed: float) -> Scenario:
     return Scenario(name=f"strip_{params['terrain']}", size=(LENGTH + 2.0, 4.0),
                     start=(0.5, 2.0, 0.0), background=params["terrain"],
-                    regions=[{"id": "strip", "rect": (0.0, 0.0, LENGTH + 2.0, 4.0), **params}],
+                    regions=[Region(id="strip", rect=(0.0, 0.0, LENGTH + 2.0, 4.0), **params)],
                     route=[(LENGTH + 1.5, 2.0)], route_speed=speed)
 
 
@@ -120,10 +120,10 @@ def threshold_strip(lip: float, speed: float) -> Scenario:
     raised deck."""
     return Scenario(name="strip_threshold", size=(LENGTH + 2.0, 4.0), start=(0.5, 2.0, 0.0),
                     background="asphalt",
-                    regions=[{"id": "ramp", "terrain": "ramp", "rect": (LIP_AT, 0.0, LIP_AT + 1.2, 4.0),
-                              "elevation": 0.0, "elevation_to": 0.06, "lip": lip},
-                             {"id": "deck", "terrain": "asphalt", "elevation": 0.06,
-                              "rect": (LIP_AT + 1.2, 0.0, LENGTH + 2.0, 4.0)}],
+                    regions=[Region(id="ramp", terrain="ramp", rect=(LIP_AT, 0.0, LIP_AT + 1.2, 4.0),
+                                    elevation=0.0, elevation_to=0.06, lip=lip),
+                             Region(id="deck", terrain="asphalt", elevation=0.06,
+                                    rect=(LIP_AT + 1.2, 0.0, LENGTH + 2.0, 4.0))],
                     route=[(LENGTH + 1.5, 2.0)], route_speed=speed)
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from services.estimator.core import EstimatorCore
 from services.recorder.core import session_metadata
 from services.sim.core import SimCore
+from shared import messages as m
 from shared.codec import encode
 from shared.mcapio import SessionWriter
 from shared.wiring import LockStep
@@ -33,9 +34,11 @@ def record(core: SimCore, path: str | Path, duration_s: float = 0.0, progress=No
                                                        {}),
                                     "scenario": core.scenario.name, "seed": str(core.seed),
                                     "source": "rca sim --record"})
-    loop = LockStep([core, EstimatorCore.from_config(cfg)],
-                    sink=lambda key, msg: writer.add(writer.keys[key], encode(msg),
-                                                     msg.header.stamp))
+    def sink(key: str, msg: m.Message) -> None:
+        assert isinstance(msg, m.Stamped)        # every key the sim and estimator put is
+        writer.add(writer.keys[key], encode(msg), msg.header.stamp)
+
+    loop = LockStep([core, EstimatorCore.from_config(cfg)], sink=sink)
     next_tick = 1e9
     try:
         while not core.route_done and not (duration_s and core.t_ns >= duration_s * 1e9):

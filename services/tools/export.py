@@ -48,7 +48,7 @@ class FoxgloveExporter:
     def count(self) -> int:
         return self.mapping.count
 
-    def add(self, key: str, msg: m.Message, log_time: int) -> None:
+    def add(self, key: str, msg: m.Stamped, log_time: int) -> None:
         self.mapping.add(key, msg, log_time)
 
     def close(self) -> None:

@@ -66,7 +66,8 @@ def _info(files) -> int:
             print(f"rca record info: no such file {f}")
             return 1
     i = info(files)
-    duration = ((i.end - i.start) * 1e-9) if i.start is not None else 0.0
+    duration = (i.end - i.start) * 1e-9 if i.start is not None and i.end is not None \
+        else 0.0
     print(f"files: {', '.join(files)}{'' if i.complete else '  (INCOMPLETE: crashed, see recover)'}")
     print(f"duration: {duration:.1f} s; messages: {sum(c.count for c in i.channels.values())}")
     print(f"{'key':<42} {'messages':>9} {'rate Hz':>8} {'MB':>8} {'invalid':>8}  schema")

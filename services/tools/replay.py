@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
 from shared.service import add_bus_arguments, tool_config
+
+if TYPE_CHECKING:
+    from shared.bus import Publisher
 
 SKIP = ("stats/**", "health/**")
 COMMANDS = ("estop", "goal", "cmd_vel")       # replayed only when named exactly
@@ -56,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         # declare every publisher first and let the subscribers' interest arrive: a publisher
         # declared mid-stream holds back its first messages, and the keys would then arrive
         # out of order (odometry late against the IMU)
-        pubs = {}
+        pubs: dict[str, Publisher | None] = {}
         for name in wanted:
             try:
                 pubs[name] = bus.publisher(name, block=True)
@@ -71,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
             first = wall0 = None
             for msg in read(args.files):
                 name = _names(msg.topic)
-                if not msg.valid or pubs.get(name) is None:
+                pub = pubs.get(name)
+                if not msg.valid or pub is None:
                     continue
                 first = msg.log_time if first is None else first
                 t = (msg.log_time - first) * 1e-9
@@ -84,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
                     delay = wall0 + (t - args.start) / rate - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                pubs[name].put_raw(msg.data, msg.publish_time)
+                pub.put_raw(msg.data, msg.publish_time)
                 sent += 1
             if not args.loop:
                 break

@@ -31,9 +31,11 @@ def run(args: argparse.Namespace) -> int:
     monitor = StackMonitor()
     try:
         with Bus(cfg, "status-cli", stats=False, wait_s=3.0, identity="operator") as bus:
+            def counted(name: str):
+                return lambda msg: monitor.on(msg, name)
+
             for spec in services():
-                name = f"stats/{spec.name}"
-                bus.subscribe(name, lambda msg, name=name: monitor.on(msg, name))
+                bus.subscribe(f"stats/{spec.name}", counted(f"stats/{spec.name}"))
             bus.subscribe("terrain/costmap", monitor.on, keep=1)
             time.sleep(args.wait)
             alive = set(bus.alive(1.0))

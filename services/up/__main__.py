@@ -240,7 +240,7 @@ class StackRun:
 
     def stop(self) -> None:
         """Every process, in order: the recorder last, so the recording is complete."""
-        self.codes = self.sup.stop()     # the reverse of the manifest's start order
+        self.codes = {**self.sup.stop()}  # the reverse of the manifest's start order
 
     @property
     def success(self) -> bool:

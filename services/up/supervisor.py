@@ -44,7 +44,7 @@ class Supervisor:
 
     def poll(self) -> list[str]:
         """Notice exited children: restart them (within the limit); returns what happened."""
-        events = []
+        events: list[str] = []
         if self.stopping:
             return events
         for name, child in self.children.items():

@@ -138,7 +138,7 @@ class View:
     def port(self) -> int:
         return self.server.port
 
-    def _on(self, key: str, limit, msg: m.Message) -> None:
+    def _on(self, key: str, limit, msg: m.Stamped) -> None:
         name = key if "*" not in key else f"stats/{getattr(msg, 'service', '')}"
         if not self._limits[limit].due(name, msg.header.stamp):
             return

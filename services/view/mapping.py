@@ -68,7 +68,7 @@ class FoxgloveMapping:
             self.channels[name] = ch
         return ch
 
-    def add(self, key: str, msg: m.Message, log_time: int) -> None:
+    def add(self, key: str, msg: m.Stamped, log_time: int) -> None:
         import foxglove.channels as fc
         import foxglove.messages as fm
         stamp = _ts(msg.header.stamp)
