@@ -15,12 +15,12 @@ breaking older subscribers.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from shared.ndarray import Blob, NDArray
+from shared.ndarray import Blob, NDArraySpec
 
 Stamp = int  # nanoseconds
 
@@ -109,12 +109,15 @@ IMAGE_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1}
 REDUCTIONS = (1, 2, 4, 8)   # the scales libjpeg decodes at directly
 
 
+Encoding = Literal["rgb8", "bgr8", "mono8", "jpeg"]
+
+
 class Image(Stamped):
     """``sensors/camera/image``: raw (``rgb8``, ``bgr8``, ``mono8``, C-order rows) or ``jpeg``."""
 
     height: int = Field(gt=0)
     width: int = Field(gt=0)
-    encoding: Literal["rgb8", "bgr8", "mono8", "jpeg"]
+    encoding: Encoding
     data: Blob
 
     @model_validator(mode="after")
@@ -129,7 +132,7 @@ class Image(Stamped):
         return self
 
     @classmethod
-    def from_array(cls, header: Header, pixels: np.ndarray, encoding: str = "rgb8",
+    def from_array(cls, header: Header, pixels: np.ndarray, encoding: Encoding = "rgb8",
                    jpeg_quality: int | None = None) -> Image:
         """Build from an HxWx3 (rgb8/bgr8 order as ``encoding``) or HxW (mono8) uint8 array."""
         pixels = np.ascontiguousarray(pixels, dtype=np.uint8)
@@ -165,7 +168,7 @@ class Image(Stamped):
             if bgr is None or bgr.shape[:2] != size:
                 raise ValueError("JPEG data does not decode to the stated image size")
             return bgr[..., ::-1]
-        pixels = np.frombuffer(self.data, np.uint8).reshape(
+        pixels: np.ndarray = np.frombuffer(self.data, np.uint8).reshape(
             self.height, self.width, IMAGE_CHANNELS[self.encoding])
         if reduce > 1:
             pixels = cv2.resize(pixels, (size[1], size[0]), interpolation=cv2.INTER_AREA)
@@ -185,15 +188,15 @@ class CameraInfo(Stamped):
     height: int = Field(gt=0)
     width: int = Field(gt=0)
     distortion_model: Literal["plumb_bob"] = "plumb_bob"
-    d: NDArray["float64", (None,)]
-    k: NDArray["float64", (3, 3)]
+    d: Annotated[np.ndarray, NDArraySpec("float64", (None,))]
+    k: Annotated[np.ndarray, NDArraySpec("float64", (3, 3))]
     camera_in_base: Transform
 
 
 class PointCloud(Stamped):
     """``sensors/points``: 3-D points (lidar-like) in ``header.frame_id``, metres."""
 
-    points: NDArray["float32", (None, 3)]
+    points: Annotated[np.ndarray, NDArraySpec("float32", (None, 3))]
 
 
 class Odometry(Stamped):
@@ -243,7 +246,7 @@ class Spectrum(Stamped):
     sample_rate_hz: float = Field(gt=0)
     window: int = Field(gt=0, description="samples per window")
     axes: list[str]
-    amplitudes: NDArray["float32", (None,)]
+    amplitudes: Annotated[np.ndarray, NDArraySpec("float32", (None,))]
     mean_position: Vector3
     mean_heading: float
     path_length: float = Field(ge=0)
@@ -286,10 +289,10 @@ class Costmap(Stamped):
     resolution: float = Field(gt=0, description="m per cell")
     origin_x: float
     origin_y: float
-    cost: NDArray["float32", (None, None)]
+    cost: Annotated[np.ndarray, NDArraySpec("float32", (None, None))]
     backend: str
     model_id: str = ""
-    confidence: NDArray["float32", (None, None)] | None = Field(default=None, description=(
+    confidence: Annotated[np.ndarray, NDArraySpec("float32", (None, None))] | None = Field(default=None, description=(
         "per cell, how familiar the ground is to the model's training data, in [0, 1] (0.5: "
         "as unfamiliar as the least familiar 5 % of held-out training patches); NaN where "
         "unseen; None: the backend has none (docs/model-contract.md)"))
@@ -304,9 +307,9 @@ class ImageCost(Stamped):
 
     image_width: int = Field(gt=0)
     image_height: int = Field(gt=0)
-    boxes: NDArray["int32", (None, 4)] = Field(description="x0, y0, x1, y1 per patch, px")
-    cost: NDArray["float32", (None,)]
-    confidence: NDArray["float32", (None,)] | None = Field(
+    boxes: Annotated[np.ndarray, NDArraySpec("int32", (None, 4))] = Field(description="x0, y0, x1, y1 per patch, px")
+    cost: Annotated[np.ndarray, NDArraySpec("float32", (None,))]
+    confidence: Annotated[np.ndarray, NDArraySpec("float32", (None,))] | None = Field(
         default=None, description="per patch, as the costmap's confidence; None: none")
     rows: int = Field(ge=0)
     cols: int = Field(ge=0)
@@ -382,7 +385,7 @@ class TwistStamped(Stamped):
 class Path(Stamped):
     """``planner/path``: the chosen path as x, y, yaw rows in ``header.frame_id``."""
 
-    poses: NDArray["float64", (None, 3)]
+    poses: Annotated[np.ndarray, NDArraySpec("float64", (None, 3))]
     cost: float = 0.0
 
 

@@ -6,13 +6,13 @@ and byte strings (:data:`Blob`).
 array is read-only; copy it to modify it.  A field can pin the dtype and the shape
 (``None`` for a free dimension)::
 
-    k: NDArray["float64", (3, 3)]
-    points: NDArray["float32", (None, 3)]
+    k: Annotated[np.ndarray, NDArraySpec("float64", (3, 3))]
+    points: Annotated[np.ndarray, NDArraySpec("float32", (None, 3))]
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import GetCoreSchemaHandler, GetJsonSchemaHandler
@@ -27,7 +27,10 @@ def _wire_dtype(name: str) -> np.dtype:
     return np.dtype(name).newbyteorder("<")
 
 
-class _NDArraySpec:
+class NDArraySpec:
+    """``Annotated[np.ndarray, NDArraySpec(dtype, shape)]``: a numpy array field; see the
+    module docstring."""
+
     def __init__(self, dtype: str | None, shape: tuple[int | None, ...] | None):
         if dtype is not None and dtype not in DTYPES:
             raise ValueError(f"unsupported dtype {dtype!r}")
@@ -110,18 +113,6 @@ def _shape_text(shape) -> str:
     return "(" + ", ".join("N" if n is None else str(n) for n in shape) + ")"
 
 
-class _NDArray:
-    """``NDArray[dtype, shape]`` annotates a numpy array field; see the module docstring."""
-
-    def __class_getitem__(cls, params):
-        if not isinstance(params, tuple):
-            params = (params,)
-        dtype = params[0] if params else None
-        shape = params[1] if len(params) > 1 else None
-        from typing import Annotated
-        return Annotated[np.ndarray, _NDArraySpec(dtype, tuple(shape) if shape is not None else None)]
-
-
 class _BlobSpec:
     @staticmethod
     def validate(value: Any) -> bytes | memoryview:
@@ -144,9 +135,3 @@ class _BlobSpec:
 #: ``memoryview`` of it (no copy; it keeps the payload alive while held).  Use it as a
 #: buffer (``np.frombuffer``, ``cv2.imdecode``, ``len``, slicing); ``bytes(x)`` copies.
 Blob = Annotated[bytes | memoryview, _BlobSpec()]
-
-
-if TYPE_CHECKING:      # the dtype and shape are data, not types: a checker sees any array
-    NDArray = Any
-else:
-    NDArray = _NDArray

@@ -13,14 +13,14 @@ from hypothesis.extra import numpy as hnp
 
 from shared import geometry
 from shared import messages as m
-from shared.ndarray import DTYPES, _NDArraySpec
+from shared.ndarray import DTYPES, NDArraySpec
 
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 names = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_/0123456789", max_size=12)
 
 
 @st.composite
-def arrays(draw, spec: _NDArraySpec):
+def arrays(draw, spec: NDArraySpec):
     dtype = spec.dtype or draw(st.sampled_from(DTYPES))
     shape = spec.shape or tuple(None for _ in range(draw(st.integers(0, 3))))
     shape = tuple(draw(st.integers(0, 6)) if n is None else n for n in shape)
@@ -78,7 +78,7 @@ def for_annotation(ann, metadata=()):
     if origin is typing.Annotated:
         base, *extra = typing.get_args(ann)
         for item in extra:
-            if isinstance(item, _NDArraySpec):
+            if isinstance(item, NDArraySpec):
                 return arrays(item)
         return for_annotation(base, tuple(metadata) + tuple(extra))
     if origin in (typing.Union, types.UnionType):
