@@ -5,14 +5,13 @@ zenoh``), and what each run measured (:class:`RunResult`)."""
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from services.sim.core import wheel_share
+from services.sim.core import extend_trajectory, wheel_share
 from shared import geometry
 from shared import messages as m
 from shared.comfort import ride_measures, session_pmi, vdv, weighted_rms
@@ -219,7 +218,6 @@ class _BusRun:
         self.trajectory: list = []
         self.reached, self.curb_contacts, self.seconds, self.status = False, 0, 0.0, ""
         self.world = world
-        self._blocked = False
         self._lock = threading.Lock()     # the bus's subscriptions call from their threads
 
     def watch(self, bus) -> None:
@@ -239,15 +237,10 @@ class _BusRun:
 
     def on_truth(self, t) -> None:
         with self._lock:
-            if t.blocked and not self._blocked:
-                self.curb_contacts += 1
-            self._blocked = t.blocked
+            self.curb_contacts = t.curb_contacts      # the sim's own count, as lock-step's
             self.terrain.append((t.header.stamp, t.terrain_class))
             self.poses.append(geometry.planar(t.pose))
-            p = t.pose.position
-            if not self.trajectory or math.hypot(p.x - self.trajectory[-1][0],
-                                                 p.y - self.trajectory[-1][1]) > 0.05:
-                self.trajectory.append((p.x, p.y))
+            extend_trajectory(self.trajectory, t.pose.position.x, t.pose.position.y)
             self.seconds = t.header.stamp * 1e-9
 
     def on_status(self, st) -> None:

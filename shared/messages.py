@@ -220,6 +220,9 @@ class GroundTruth(Stamped):
     terrain_class: str
     region: str
     blocked: bool = Field(default=False, description="pressed against a curb or the world's edge")
+    curb_contacts: int = Field(default=0, ge=0, description=(
+        "times it was pressed against a curb or the world's edge since the sim started, "
+        "counted at the sim's own rate: a contact between two messages is not missed"))
 
 
 # --- estimator ----------------------------------------------------------------------------

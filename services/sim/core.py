@@ -111,6 +111,13 @@ class Chassis:
         return math.sqrt(sum(w.stiffness for w in self.wheels) / self.mass) / (2 * math.pi)
 
 
+def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float) -> None:
+    """A run's trajectory: a point wherever the chair has gone 5 cm from the last one (the
+    sim's own, and a watcher's on the bus from the ground truth, by the one rule)."""
+    if not trajectory or math.hypot(x - trajectory[-1][0], y - trajectory[-1][1]) > 0.05:
+        trajectory.append((x, y))
+
+
 def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, float]:
     """Share of the ground-truth samples (x, y, yaw) with a wheel of the chair on
     each terrain class (a sample counts for each class under any of its four wheels): a
@@ -353,8 +360,7 @@ class SimCore:
         self._rolled += (v - w * self._wy) * dt
         self._elevation = self._elevation_next
         self.v, self.w, self.x, self.y, self.yaw = v, w, x, y, yaw
-        if math.hypot(x - self.trajectory[-1][0], y - self.trajectory[-1][1]) > 0.05:
-            self.trajectory.append((x, y))
+        extend_trajectory(self.trajectory, x, y)
 
     def _vertical(self, dt: float) -> None:
         ch = self.ch
@@ -430,7 +436,8 @@ class SimCore:
         idx = self.world.region_index(self.x, self.y)
         return m.GroundTruth(header=self._header("odom"), pose=self._pose(),
                              terrain_class=self.world.classes[idx],
-                             region=self.world.region_ids[idx], blocked=self.blocked)
+                             region=self.world.region_ids[idx], blocked=self.blocked,
+                             curb_contacts=self.counters["curb_contacts"])
 
     _POINTS_X, _POINTS_Y = (g.ravel() for g in np.meshgrid(np.arange(0.3, 6.05, 0.1),
                                                            np.arange(-3.0, 3.05, 0.1)))

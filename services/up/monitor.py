@@ -68,7 +68,7 @@ class StackMonitor:
             self.comfort = msg
         elif isinstance(msg, m.GroundTruth):
             self.truth = msg
-            self.curb |= msg.blocked
+            self.curb |= msg.curb_contacts > 0 or msg.blocked
             self.trajectory.append((msg.pose.position.x, msg.pose.position.y))
             self.poses.append(geometry.planar(msg.pose))
         elif isinstance(msg, m.PlannerStatus):

@@ -202,3 +202,25 @@ def test_a_wheel_on_gravel_counts_though_the_chair_centre_is_on_asphalt():
     # facing north the castors lead by 0.45 m: 0.4 m short of the gravel they are on it
     assert wheel_share(world, [(5.0, 1.6, np.pi / 2)]) == {"asphalt": 1.0, "gravel": 1.0}
     assert wheel_share(world, [(5.0, 1.5, np.pi / 2)]) == {"asphalt": 1.0}
+
+
+def test_the_bus_watcher_takes_curb_contacts_and_the_trajectory_as_lock_step_does():
+    """A contact shorter than the ground truth's period (200 Hz sim, 50 Hz truth) is in the
+    sim's count, which the truth carries; reading ``blocked`` at 50 Hz would miss it."""
+    from evaluation.runs import _BusRun
+    from services.sim.core import extend_trajectory
+
+    def truth(stamp: int, x: float, contacts: int) -> m.GroundTruth:
+        return m.GroundTruth(header=m.Header(stamp=stamp, frame_id="odom"),
+                             pose=m.Pose(position=m.Vector3(x=x), orientation=m.Quaternion()),
+                             terrain_class="asphalt", region="", curb_contacts=contacts)
+
+    watched = _BusRun(world=None)
+    xs = [0.0, 0.02, 0.04, 0.06, 0.2]
+    for i, x in enumerate(xs):
+        watched.on_truth(truth(i * 20_000_000, x, 0 if i < 2 else 1))   # never ``blocked``
+    assert watched.curb_contacts == 1
+    expected: list = []
+    for x in xs:
+        extend_trajectory(expected, x, 0.0)
+    assert watched.trajectory == expected == [(0.0, 0.0), (0.06, 0.0), (0.2, 0.0)]

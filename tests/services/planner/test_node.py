@@ -45,7 +45,7 @@ def test_the_stack_drives_to_the_goal_without_touching_a_curb(endpoint, tmp_path
                             point=m.Point2D(x=12.0, y=2.0)))
             # 12 s of driving (the bound was 150 s while scans were placed with a stale pose)
             assert wait_until(lambda: any(s.state == "goal_reached" for s in status), 60)
-            assert not any(t.blocked for t in truth)
+            assert not any(t.blocked for t in truth) and truth[-1].curb_contacts == 0
             assert abs(truth[-1].pose.position.x - 12.0) < 0.5
             assert max(abs(c.twist.linear.x) for c in cmds) <= 1.0
     finally:

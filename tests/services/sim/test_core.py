@@ -117,7 +117,8 @@ def test_a_curb_stops_the_chair_and_a_ramp_lets_it_pass():
     core = SimCore(lanes(curb), CFG, seed=0, render=False)
     out = drive(core, 20.0)
     assert core.x < 10.0 and core.blocked and core.counters["curb_contacts"] >= 1
-    assert any(g.blocked for g in out if isinstance(g, m.GroundTruth))
+    truths = [g for g in out if isinstance(g, m.GroundTruth)]
+    assert any(g.blocked for g in truths) and truths[-1].curb_contacts >= 1
     ramp = {"id": "ramp", "terrain": "ramp", "rect": [8, 0, 10, 6], "elevation": 0.0,
             "elevation_to": 0.12}
     core = SimCore(lanes(ramp, curb), CFG, seed=0)       # with the camera: it renders on the ramp
