@@ -2,14 +2,15 @@
 
 One ``rca up`` (geometric backend, recording) on an open lot drives wherever the tests
 send it; each test injects one fault, checks what the system promises and records what
-it measured.  The figures go to ``out/faults.json`` (``docs/reliability.md`` is their
-table).
+it measured.  The figures go to ``$RCA_FIGURES`` or pytest's temporary folder
+(``docs/reliability.md`` is their table).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 import time
 from pathlib import Path
@@ -19,7 +20,7 @@ import pytest
 from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import free_port, loopback_config, wait_until
-from tests.stack import ROOT, Up
+from tests.stack import Up
 
 SCENE = str(Path(__file__).parents[1] / "data" / "faults.toml")
 FIGURES: dict[str, dict] = {}
@@ -140,12 +141,23 @@ def stack(tmp_path_factory):
             eyes.close()
 
 
+WRITTEN: list[Path] = []
+
+
 @pytest.fixture(scope="session")
-def figures():
-    """``figures[fault] = {...}``: what a test measured; written to out/faults.json."""
+def figures(tmp_path_factory):
+    """``figures[fault] = {...}``: what a test measured; written to ``$RCA_FIGURES`` or
+    ``faults.json`` in pytest's temporary folder (no test writes into the checkout), and
+    named at the end of the run."""
     yield FIGURES
     if FIGURES:
-        out = ROOT / "out" / "faults.json"
-        out.parent.mkdir(exist_ok=True)
+        out = Path(os.environ.get("RCA_FIGURES") or tmp_path_factory.getbasetemp() / "faults.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
         old = json.loads(out.read_text()) if out.exists() else {}
         out.write_text(json.dumps({**old, **FIGURES}, indent=1, sort_keys=True))
+        WRITTEN.append(out)
+
+
+def pytest_terminal_summary(terminalreporter):
+    for path in WRITTEN:
+        terminalreporter.write_line(f"fault figures: {path}")
