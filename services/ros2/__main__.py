@@ -27,6 +27,7 @@ import os
 import sys
 import threading
 
+from services.planner.config import PlannerSettings
 from shared import messages as m
 from shared.service import add_bus_arguments
 
@@ -46,10 +47,12 @@ class Ros2Bridge:
     """Our keys -> ROS topics (CDR, attachment, liveliness); ``/goal_pose`` -> ``goal``.
     Converting runs on the bus's dispatcher, never in a Zenoh callback."""
 
-    def __init__(self, bus, domain: int, node: str, humble: bool = False):
+    def __init__(self, bus, domain: int, node: str, humble: bool = False,
+                 reach: float = PlannerSettings().route_size / 2):
         from services.ros2 import bridge as b
 
-        self.bus, self.domain, self.node = bus, domain, node
+        self.bus, self.domain, self.node, self.reach = bus, domain, node, reach
+        self.chair = (0.0, 0.0)      # odom x, y: where odom starts (REP-105) until /odom says
         session = bus.session
         zid = str(session.info.zid())
         self._tokens = [session.liveliness().declare_token(b.node_token(domain, zid, 0, node))]
@@ -84,6 +87,8 @@ class Ros2Bridge:
     def _publish(self, key: str, msg: m.Stamped) -> None:
         from services.ros2 import bridge as b
 
+        if isinstance(msg, m.Odometry):
+            self.chair = (msg.pose.position.x, msg.pose.position.y)
         for zpub, rostype, convert, gid in self._pubs[key]:
             ros_msg = convert(msg)
             if ros_msg is None:
@@ -102,7 +107,7 @@ class Ros2Bridge:
             now = self.bus.sensor_now
             if not now:
                 raise ValueError("no sensor time seen yet, nothing to stamp it with")
-            goal = b.goal_of(b.deserialize(payload, rostype), now)
+            goal = b.goal_of(b.deserialize(payload, rostype), now, self.chair, self.reach)
         except Exception as exc:          # a bad CDR payload or frame: counted, not fatal
             self.refused += 1
             log.warning("ros2: refused a /goal_pose: %s", exc)
@@ -121,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
     from shared.service import run_service
 
     def make(bus, cfg):
-        bridge = Ros2Bridge(bus, args.domain, args.node, args.humble)
+        reach = cfg.section("planner", PlannerSettings).route_size / 2
+        bridge = Ros2Bridge(bus, args.domain, args.node, args.humble, reach)
         print(f"rca ros2: node /{args.node} on ROS domain {args.domain} (rmw_zenoh)", flush=True)
         return bridge
 

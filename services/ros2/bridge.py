@@ -193,15 +193,21 @@ def compressed_image(img: m.Image, quality: int = 80):
         header=_header(img.header), format="jpeg", data=np.frombuffer(img.data, np.uint8))
 
 
-def goal_of(pose_stamped, stamp_ns: int) -> m.Goal:
+def goal_of(pose_stamped, stamp_ns: int, chair: tuple[float, float], reach: float) -> m.Goal:
     """A ``geometry_msgs/msg/PoseStamped`` on ``/goal_pose`` (rviz's 2D Goal Pose) as our goal
-    point; the frame must be odom (or map, taken as odom: we have no map frame)."""
+    point; the frame must be odom (or map, taken as odom: we have no map frame), and the
+    point within the map: the planner's route memory, ``reach`` metres either way of the
+    chair (``chair``, odom x, y)."""
     frame = pose_stamped.header.frame_id or "odom"
     if frame not in ("odom", "map"):
         raise ValueError(f"/goal_pose in frame {frame!r}: only odom (or map) is understood")
     p = pose_stamped.pose.position
     if not (math.isfinite(p.x) and math.isfinite(p.y)):
         raise ValueError("/goal_pose: not a finite position")
+    if max(abs(p.x - chair[0]), abs(p.y - chair[1])) > reach:
+        raise ValueError(f"/goal_pose ({p.x:.1f}, {p.y:.1f}) is outside the map: the route "
+                         f"memory, {2 * reach:g} m square around the chair at "
+                         f"({chair[0]:.1f}, {chair[1]:.1f})")
     return m.Goal(header=m.Header(stamp=stamp_ns, frame_id="odom"),
                   point=m.Point2D(x=float(p.x), y=float(p.y)))
 

@@ -144,15 +144,19 @@ def test_the_confidence_layer_goes_out_as_its_own_occupancy_grid():
     assert b.confidence_grid(cm.model_copy(update={"confidence": None})) is None
 
 
-def _rviz_goal(x: float, y: float) -> bytes:
+def _rviz_pose(x: float, y: float, frame: str = "odom"):
+    """A ``PoseStamped`` as rviz's 2D Goal Pose sends it."""
     t = b.typestore().types
-    pose = t["geometry_msgs/msg/PoseStamped"](
+    return t["geometry_msgs/msg/PoseStamped"](
         header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
-            sec=1, nanosec=0), frame_id="odom"),
+            sec=1, nanosec=0), frame_id=frame),
         pose=t["geometry_msgs/msg/Pose"](
             position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
             orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
-    return b.serialize(pose, "geometry_msgs/msg/PoseStamped")
+
+
+def _rviz_goal(x: float, y: float) -> bytes:
+    return b.serialize(_rviz_pose(x, y), "geometry_msgs/msg/PoseStamped")
 
 
 @pytest.mark.integration            # the bridge as its own process
@@ -232,3 +236,20 @@ def test_humble_keys_and_tokens_carry_no_type_hash():
         "0/rca/costmap/nav_msgs::msg::dds_::OccupancyGrid_/TypeHashNotSupported"
     assert "::OccupancyGrid_/TypeHashNotSupported/" in b.endpoint_token(0, "z", 0, "rca", ep, True)
     assert "::OccupancyGrid_/RIHS01_" in b.endpoint_token(0, "z", 0, "rca", ep)
+
+
+def test_a_goal_pose_must_be_finite_in_odom_and_within_the_map():
+    """The map is the planner's route memory around the chair (40 m square by default):
+    rviz's 2D Goal Pose anywhere in it is a goal; a point past it, in another frame or not
+    finite is refused with what is wrong."""
+    def pose(x: float, y: float, frame: str = "map"):
+        return _rviz_pose(x, y, frame)
+
+    chair = (30.0, -5.0)
+    goal = b.goal_of(pose(49.0, -24.0), 7, chair, reach=20.0)
+    assert (goal.point.x, goal.point.y, goal.header.stamp) == (49.0, -24.0, 7)
+    for bad, says in ((pose(51.0, -5.0), "outside the map"), (pose(30.0, 15.5), "outside"),
+                      (pose(31.0, -5.0, "base_link"), "frame"),
+                      (pose(float("nan"), 0.0), "finite")):
+        with pytest.raises(ValueError, match=says):
+            b.goal_of(bad, 7, chair, reach=20.0)
