@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from services.planner.config import PlannerSettings
+from services.planner.core import Smoother
 from shared.mcapio import info, read_metadata
 from tests.conftest import free_port, wait_until
 from tests.stack import Up, stack_pids
@@ -74,21 +76,29 @@ def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resum
         assert wait_until(lambda: any(s.state == "stopped" and "costmap" in s.reason
                                       for s in watch.status if s.header.stamp > last), 10)
         stop = next(s for s in watch.status if s.header.stamp > last and s.state == "stopped")
-        # the planner stops within its costmap timeout (plus one 20 Hz cycle)
-        assert stop.header.stamp - last <= 0.30e9
+        # the planner stops within its costmap timeout (plus one 20 Hz cycle) of the last
+        # costmap it had (its status says which: this watcher may have missed the last one)
+        assert stop.costmap_stamp is not None and stop.costmap_stamp >= last
+        assert stop.header.stamp - stop.costmap_stamp <= 0.30e9
         assert wait_until(lambda: "terrain exited" in up.log(), 10)
         assert wait_until(lambda: any(c.header.stamp > last for c in watch.costmaps), 30)
         back = next(c.header.stamp for c in watch.costmaps if c.header.stamp > last)
         assert up.proc.wait(timeout=120) == 0, up.log()
     # while the terrain was down the chair braked toward a stand: hardly faster than when
-    # the planner saw the costmap go stale, then at its stop deceleration (1.2 m/s²)
+    # the planner saw the costmap go stale, then on its stop curve (1.2 m/s², 6 m/s³),
+    # however long the restart took (the curve's tail is slow: a mean deceleration over
+    # the window depends on when the terrain came back)
     down = [c for c in watch.cmds if stop.header.stamp <= c.header.stamp < back]
     speeds = [c.twist.linear.x for c in down]
     peak = int(np.argmax(speeds))
     assert speeds[peak] <= speeds[0] + 0.05
-    dt = (down[-1].header.stamp - down[peak].header.stamp) * 1e-9
     assert all(b <= a + 1e-9 for a, b in zip(speeds[peak:], speeds[peak + 1:]))
-    assert speeds[-1] == 0.0 or dt < 0.4 or (speeds[peak] - speeds[-1]) / dt > 0.8
+    s = PlannerSettings()
+    curve = Smoother(s.max_accel, s.max_jerk)
+    curve.value = speeds[peak]
+    for cmd in down[peak + 1:]:          # one command a cycle, each a cycle's braking
+        expected = curve.step(0.0, 1.0 / s.rate_hz, s.stop_accel, s.stop_jerk)
+        assert cmd.twist.linear.x <= expected + 0.02
     assert "restarted (1/3)" in up.log()
 
 
