@@ -280,7 +280,7 @@ class PlannerCore:
     def _fuse_points(self, pc: m.PointCloud) -> None:
         """``on_points`` for a scan whose stamp the states reach.  The scan is placed with
         the pose at its own stamp: a lidar is faster than the estimator, and 20-60 ms of
-        pitch on gravel is a few degrees, which at 5 m moves a ring of returns by more than
+        pitch on gravel is a degree or two, which at 5 m moves a ring of returns by more than
         ``max_step`` and walls off the way with steps nobody could see (the bus showed it;
         the lock-step loop, whose states come first, did not)."""
         pose = self._pose3_at(pc.header.stamp)

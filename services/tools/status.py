@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
                 return lambda msg: monitor.on(msg, name)
 
             for spec in services():
-                bus.subscribe(f"stats/{spec.name}", counted(f"stats/{spec.name}"))
+                name = f"stats/{spec.name}"
+                bus.subscribe(name, counted(name))
             bus.subscribe("terrain/costmap", monitor.on, keep=1)
             time.sleep(args.wait)
             alive = set(bus.alive(1.0))
