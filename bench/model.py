@@ -27,13 +27,30 @@ BATCH = 10
 LEVELS = ("ORT_DISABLE_ALL", "ORT_ENABLE_BASIC", "ORT_ENABLE_EXTENDED", "ORT_ENABLE_ALL")
 
 
-def session(path: str, threads: int, level: str = "ORT_ENABLE_ALL"):
+def session(path: str, threads: int, level: str = "ORT_ENABLE_ALL", spinning: bool = False):
+    """The service's session (``contract.session_options``) at another optimisation level or
+    with onnxruntime's spinning threads."""
     import onnxruntime as ort
 
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
+    opts = contract.session_options(threads, spinning)
     opts.graph_optimization_level = getattr(ort.GraphOptimizationLevel, level)
     return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+
+
+def between_frames(sess, x: np.ndarray, runs: int = 100, work_s: float = 0.02):
+    """Calls as the service makes them, each followed by ``work_s`` of the caller's own work
+    (the simulator and planner of the lock-step loop, the rest of a vehicle's computer): the
+    call's p50 in ms, and the process's CPU ms per call and work, all threads counted."""
+    name = sess.get_inputs()[0].name
+    t, cpu0 = [], time.process_time()
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        sess.run(None, {name: x})
+        t.append(time.perf_counter() - t0)
+        end = time.perf_counter() + work_s
+        while time.perf_counter() < end:
+            pass
+    return float(np.percentile(t, 50) * 1e3), (time.process_time() - cpu0) / runs * 1e3
 
 
 def latency(sess, x: np.ndarray, runs: int = 300) -> tuple[float, float]:
@@ -115,6 +132,12 @@ def main() -> int:
         for level in LEVELS:
             p50, p99 = latency(session(path, args.threads, level), x)
             print(f"  {path} {level:<20} p50 {p50:.3f} ms p99 {p99:.3f} ms")
+        (on_p50, on_cpu), (off_p50, off_cpu) = (
+            between_frames(session(path, args.threads, spinning=spin), x) for spin in (True, False))
+        print(f"  {path} between frames (20 ms of other work after each call): spinning "
+              f"(onnxruntime's default) p50 {on_p50:.3f} ms, CPU {on_cpu:.1f} ms per cycle; "
+              f"sleeping (the service) p50 {off_p50:.3f} ms, CPU {off_cpu:.1f} ms: "
+              f"{on_cpu / off_cpu:.2f}x the CPU spinning")
         if kind != "rca":
             continue
         if not (dataset / "patches.npy").is_file():

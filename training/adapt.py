@@ -68,13 +68,13 @@ class HeadAdapter:
         import onnx
         import onnxruntime as ort
 
+        from services.terrain.contract import session_options
+
         probe = onnx.ModelProto()
         probe.CopyFrom(self.model)
         probe.graph.output.append(onnx.helper.make_tensor_value_info(
             POOLED, onnx.TensorProto.FLOAT, ["N", 192]))
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        return ort.InferenceSession(probe.SerializeToString(), opts,
+        return ort.InferenceSession(probe.SerializeToString(), session_options(1),
                                     providers=["CPUExecutionProvider"])
 
     def features(self, patches: np.ndarray) -> np.ndarray:

@@ -65,13 +65,12 @@ class AdaptCore:
                  limits: Limits | None = None):
         import onnxruntime as ort
 
-        from services.terrain.contract import model_in
+        from services.terrain.contract import model_in, session_options
         self.s, self.camera = settings, camera
         self.limits = limits or Limits()
         self.models_dir = Path(models_dir)
         self.base = model_in(models_dir, settings.model)     # refused here if it is not there
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = settings.threads
+        opts = session_options(settings.threads)
         self._labels = ort.InferenceSession(model_in(models_dir, settings.labels), opts,
                                             providers=["CPUExecutionProvider"])
         self._spectrum_width = self._labels.get_inputs()[0].shape[1]   # amplitudes it takes
