@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import os
 import socket
 import time
 from typing import Literal
@@ -12,11 +14,48 @@ from shared import messages as m
 from shared.bus import Bus
 from shared.config import VehicleConfig, load_config
 
+#: each pytest-xdist worker hands out ports from its own slice of these, below Linux's
+#: ephemeral range (32768-60999): no other worker, and no outgoing connection, takes one; the
+#: process id picks where in its slice a run starts, so two runs side by side rarely meet
+PORTS, SLICE = range(20000, 32000), 1500
+_next_port = itertools.count(os.getpid() % SLICE)
+
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A loopback port that no other test of this run is given (a port in use is skipped)."""
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+    start = PORTS.start + (worker * SLICE) % len(PORTS)
+    for _ in range(SLICE):
+        port = start + next(_next_port) % SLICE
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        return port
+    raise RuntimeError(f"no free port in {start}-{start + SLICE - 1}")
+
+
+#: files of figures the tests wrote (the fault suite's), named at the end of the run
+FIGURE_FILES = pytest.StashKey[set[str]]()
+
+
+def pytest_configure(config):
+    config.stash[FIGURE_FILES] = set()
+
+
+def pytest_sessionfinish(session):
+    if hasattr(session.config, "workeroutput"):      # a pytest-xdist worker tells the main one
+        session.config.workeroutput["figure_files"] = sorted(session.config.stash[FIGURE_FILES])
+
+
+def pytest_testnodedown(node, error):
+    node.config.stash[FIGURE_FILES].update(getattr(node, "workeroutput", {}).get("figure_files", ()))
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    for path in sorted(config.stash[FIGURE_FILES]):
+        terminalreporter.write_line(f"figures: {path}")
 
 
 def loopback_config(*, listen: str | None = None, connect: str | None = None,
