@@ -76,16 +76,18 @@ def _dotted(tree: dict, prefix: str = "") -> dict:
 
 
 @contextlib.contextmanager
-def executor(cluster: str | None, jobs: int, needs: Sequence[str] = (),
-             spawn: bool = False) -> Iterator[Executor]:
-    """A process pool of ``jobs`` here (``cluster`` None; ``spawn``: fresh interpreters), a
-    local Dask cluster of ``jobs`` single-threaded worker processes (``"local"``), or the
-    Dask scheduler at ``cluster``.  On a cluster, ``needs`` (files the work reads) are
-    checked on every worker first, and each unit is retried once."""
+def executor(cluster: str | None, jobs: int, needs: Sequence[str] = ()) -> Iterator[Executor]:
+    """A process pool of ``jobs`` fresh interpreters here (``cluster`` None), a local Dask
+    cluster of ``jobs`` single-threaded worker processes (``"local"``), or the Dask
+    scheduler at ``cluster``.  On a cluster, ``needs`` (files the work reads) are checked on
+    every worker first, and each unit is retried once.
+
+    The pool spawns: a process forked from one with threads (a Zenoh session's, a test
+    runner's) can inherit a lock another thread held, and a pool of those hung a test run."""
     if cluster is None:
         import multiprocessing
-        context = multiprocessing.get_context("spawn") if spawn else None
-        with ProcessPoolExecutor(max(1, jobs), mp_context=context) as pool:
+        with ProcessPoolExecutor(max(1, jobs), mp_context=multiprocessing.get_context("spawn")) \
+                as pool:
             yield pool
         return
     try:

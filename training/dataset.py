@@ -304,8 +304,7 @@ def build(paths: list[str], out_dir: str | Path, s: DatasetSettings | None = Non
     if cluster or (jobs > 1 and len(paths) > 1):
         from training.cluster import executor
 
-        with executor(cluster, min(jobs, len(paths)), [str(p) for p in paths],
-                      spawn=True) as pool, \
+        with executor(cluster, min(jobs, len(paths)), [str(p) for p in paths]) as pool, \
                 tqdm(total=len(paths), desc="dataset", unit="session",
                      disable=not progress) as bar:
             futures = [pool.submit(_build_one, str(p), s) for p in paths]
