@@ -14,7 +14,7 @@ import pytest
 from shared import messages as m
 from shared.bus import Bus, RequestError
 from shared.codec import encode
-from tests.conftest import key_stats, loopback_config, wait_until
+from tests.conftest import first_reply, key_stats, loopback_config, wait_until
 
 IMU = "sensors/imu"
 
@@ -131,17 +131,7 @@ def test_queryable_replies_and_errors(bus_pair):
     server, client = bus_pair
     server.queryable("terrain/backend", backend_handler)
     req = m.BackendRequest(header=m.Header(stamp=1))
-    replies = []
-
-    def answered() -> bool:          # the queryable's declaration has reached the client
-        try:
-            replies.append(client.request("terrain/backend", req, timeout=0.5))
-            return True
-        except RequestError:
-            return False
-
-    assert wait_until(answered, 10)
-    reply = replies[-1]
+    reply = first_reply(client, "terrain/backend", req)
     assert reply.current == "rca" and reply.available == ["rca", "semantic"]
     with pytest.raises(RequestError, match="unknown backend 'nope'"):
         client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=1), op="set",
