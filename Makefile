@@ -19,19 +19,19 @@ demo: $(STAMP)
 	$(PY) -m services.cli up --scenario scene5_gravel --backend rca --timeout 300 \
 		--record sessions/demo --snapshot out/demo
 
-# the tests run on one worker per core (pytest-xdist); a file's tests stay on one worker, so a
-# module's fixture (a stack, a quick evaluation) is built once
+# the tests run on one worker per core (pytest-xdist): a file's tests on one worker, the files
+# that run the stack at real time all on one (tests/conftest.py)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -n auto --dist loadfile
+	$(PY) -m pytest -n auto --dist loadgroup
 
 # the quick lane while you work: lint, types and the tests that start no stack and take
 # no more than a second or so (under a minute on 2 cores); make test runs everything
 check: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -q -n auto --dist loadfile -m "not integration and not slow"
+	$(PY) -m pytest -q -n auto --dist loadgroup -m "not integration and not slow"
 
 bench: $(STAMP)
 	@set -e; for f in bench/[a-z]*.py; do \

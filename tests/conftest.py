@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import socket
 import time
+from pathlib import Path
 from typing import Literal
 
 import pytest
@@ -44,6 +46,16 @@ def pytest_configure(config):
     config.stash[FIGURE_FILES] = set()
 
 
+def pytest_collection_modifyitems(config, items):
+    """For a parallel run (``-n auto --dist loadgroup``): a file's tests stay on one worker,
+    so a module's fixture (a stack, a quick evaluation) is built once; and the files marked
+    ``realtime`` share one worker, one at a time, so two stacks whose bounds are in wall time
+    never compete for the cores (the other workers take the work in sensor time)."""
+    for item in items:
+        group = "realtime" if item.get_closest_marker("realtime") else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
 def pytest_sessionfinish(session):
     if hasattr(session.config, "workeroutput"):      # a pytest-xdist worker tells the main one
         session.config.workeroutput["figure_files"] = sorted(session.config.stash[FIGURE_FILES])
@@ -56,6 +68,23 @@ def pytest_testnodedown(node, error):
 def pytest_terminal_summary(terminalreporter, config):
     for path in sorted(config.stash[FIGURE_FILES]):
         terminalreporter.write_line(f"figures: {path}")
+
+
+def run_folder(tmp_path_factory) -> Path:
+    """This run's temporary folder, the same for all of pytest-xdist's workers (each has
+    its own below it)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if "PYTEST_XDIST_WORKER" in os.environ else base
+
+
+@contextlib.contextmanager
+def run_lock(tmp_path_factory, name: str):
+    """Held by one worker of this run at a time: for a file they build once and share."""
+    import fcntl
+
+    with open(run_folder(tmp_path_factory) / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 def loopback_config(*, listen: str | None = None, connect: str | None = None,

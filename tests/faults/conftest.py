@@ -19,7 +19,7 @@ import pytest
 
 from shared import messages as m
 from shared.bus import Bus
-from tests.conftest import FIGURE_FILES, free_port, loopback_config, wait_until
+from tests.conftest import FIGURE_FILES, free_port, loopback_config, run_folder, run_lock, wait_until
 from tests.stack import Up
 
 SCENE = str(Path(__file__).parents[1] / "data" / "faults.toml")
@@ -146,16 +146,11 @@ def figures(tmp_path_factory, pytestconfig):
     """``figures[fault] = {...}``: what a test measured; merged into ``$RCA_FIGURES`` or
     ``faults.json`` in the run's temporary folder (one file for all of pytest-xdist's
     workers; no test writes into the checkout), and named at the end of the run."""
-    import fcntl
-
     yield FIGURES
     if FIGURES:
-        base = tmp_path_factory.getbasetemp()
-        run = base.parent if "PYTEST_XDIST_WORKER" in os.environ else base
-        out = Path(os.environ.get("RCA_FIGURES") or run / "faults.json")
+        out = Path(os.environ.get("RCA_FIGURES") or run_folder(tmp_path_factory) / "faults.json")
         out.parent.mkdir(parents=True, exist_ok=True)
-        with open(out.with_name(out.name + ".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)      # another worker may be merging its own
+        with run_lock(tmp_path_factory, "faults"):     # another worker may be merging its own
             old = json.loads(out.read_text()) if out.exists() else {}
             out.write_text(json.dumps({**old, **FIGURES}, indent=1, sort_keys=True))
         pytestconfig.stash[FIGURE_FILES].add(str(out))

@@ -23,7 +23,7 @@ from tests.conftest import free_port, loopback_config, read_until, wait_until
 from tests.faults.conftest import path_length, xy
 from tests.stack import ROOT, SCENE, Up
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 LIMIT = 4_000_000      # bytes: the recorder's file-size limit, standing in for a full disk
 

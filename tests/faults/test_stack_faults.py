@@ -21,7 +21,7 @@ from tests.conftest import wait_until
 from tests.faults.conftest import rss_peak_mb, xy
 from tests.stack import stack_pids
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 
 def _raw(eyes, name: str):

@@ -2,32 +2,21 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from services.sim import scenario as scenarios
-from services.sim.core import SimCore
-from services.stack.offline import record
-from shared.config import load_config
 from shared.spectra import windows_from_states
 from training.dataset import DatasetSettings, build_session
 from training.pairing import StreamingPairs
 from training.sessions import load_session
 
-pytestmark = pytest.mark.slow           # a 45 s drive, simulated and recorded
-
-MINI = Path(__file__).parents[1] / "data" / "mini_collect.toml"
+pytestmark = pytest.mark.slow           # a 45 s drive, simulated and recorded (once a run)
 
 
-def test_streaming_pairs_are_the_dataset_builds(tmp_path):
+def test_streaming_pairs_are_the_dataset_builds(mini_session):
     """Frames as they are taken, windows as the estimator publishes them (at their end):
     the pairs that come out are the dataset's, patch for patch."""
-    path = tmp_path / "mini.mcap"
-    record(SimCore(scenarios.load(str(MINI)), load_config(env={}), seed=3, jpeg_quality=90),
-           path)
-    session = load_session(path)
+    session = load_session(mini_session)
     s = DatasetSettings(bev=False)
     built = build_session(session, s)
     stream = StreamingPairs(session.camera, s)

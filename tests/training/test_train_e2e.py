@@ -12,22 +12,18 @@ import pytest
 from services.cli import main
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
-from services.stack.offline import record
 from shared import messages as m
 from shared.codec import encode
 from shared.config import load_config
 from shared.mcapio import SessionWriter
+from tests.training.conftest import MINI
 
 pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
 
-MINI = Path(__file__).parents[1] / "data" / "mini_collect.toml"
-
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("sessions") / "mini.mcap"
-    record(SimCore(scenarios.load(str(MINI)), load_config(env={}), seed=3, jpeg_quality=90), path)
-    return path
+def session(mini_session) -> Path:
+    return mini_session
 
 
 @pytest.fixture(scope="module")

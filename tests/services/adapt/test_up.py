@@ -15,7 +15,7 @@ from tests.conftest import wait_until
 from tests.services.adapt.conftest import MODELS
 from tests.stack import Up
 
-pytestmark = pytest.mark.integration   # the stack as real processes
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]   # the stack as real processes
 
 
 def test_up_adapt_serves_and_records_the_models_it_learns(tmp_path, endpoint):

@@ -22,7 +22,7 @@ from shared.spectra import windows_from_states
 from tests.conftest import loopback_config, wait_until
 from tests.fixtures.ride import Ride
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 
 def write_mcap(path, received: list[tuple[str, bytes]], keys) -> None:

@@ -12,7 +12,7 @@ from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import loopback_config, wait_until
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 RCA = [sys.executable, "-m", "services.cli"]
 

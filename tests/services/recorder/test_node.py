@@ -20,7 +20,7 @@ from shared.codec import decode
 from shared.mcapio import read, read_metadata
 from tests.conftest import key_stats, loopback_config, wait_until
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 RCA = [sys.executable, "-m", "services.cli"]
 

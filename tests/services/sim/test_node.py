@@ -15,7 +15,7 @@ from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import loopback_config, wait_until
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 KEYS = {"sensors/imu": 200, "odom": 50, "sensors/points": 10, "sensors/camera/image": 5,
         "sensors/camera/info": 1, "clock": 10, "sim/ground_truth": 50}

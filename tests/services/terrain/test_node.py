@@ -16,7 +16,7 @@ from shared.bus import Bus, RequestError
 from tests.conftest import loopback_config, wait_until
 from tests.fixtures import onnx_models as build
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 RCA = [sys.executable, "-m", "services.cli"]
 

@@ -15,7 +15,7 @@ from shared.mcapio import info, read_metadata
 from tests.conftest import free_port, wait_until
 from tests.stack import Up, stack_pids
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 ROOT = Path(__file__).parents[3]
 
