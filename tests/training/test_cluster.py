@@ -16,8 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_eval_on_a_local_cluster_gives_the_pools_runs(tmp_path):
-    """As a user runs them, each ``rca eval`` its own process: the pool forks, and a fork
-    of this test process (threads of earlier tests in it) could hang."""
+    """As a user runs them, each ``rca eval`` its own process."""
     common = [sys.executable, "-m", "services.cli", "eval", "--quick", "--backends",
               "geometric", "roughness", "--limit", "12", "--jobs", "2"]
     for out, extra in (("pool", []), ("cluster", ["--cluster", "local"])):
