@@ -19,19 +19,22 @@ demo: $(STAMP)
 	$(PY) -m services.cli up --scenario scene5_gravel --backend rca --timeout 300 \
 		--record sessions/demo --snapshot out/demo
 
-# the tests run on one worker per core (pytest-xdist): a file's tests on one worker, the files
-# that run the stack at real time all on one (tests/conftest.py)
+# the tests in sensor time on one worker per core (pytest-xdist; a file's tests on one worker, so
+# a module's fixture is built once), then the files that run the stack at real time (marked
+# realtime) one at a time, with the cores to themselves: their bounds are in wall time
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -n auto --dist loadgroup
+	$(PY) -m pytest -n auto --dist loadfile -m "not realtime"; sensor=$$?; \
+		$(PY) -m pytest -m realtime; realtime=$$?; \
+		test $$sensor -eq 0 && test $$realtime -eq 0
 
 # the quick lane while you work: lint, types and the tests that start no stack and take
 # no more than a second or so (under a minute on 2 cores); make test runs everything
 check: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -q -n auto --dist loadgroup -m "not integration and not slow"
+	$(PY) -m pytest -q -n auto --dist loadfile -m "not integration and not slow"
 
 bench: $(STAMP)
 	@set -e; for f in bench/[a-z]*.py; do \

@@ -46,16 +46,6 @@ def pytest_configure(config):
     config.stash[FIGURE_FILES] = set()
 
 
-def pytest_collection_modifyitems(config, items):
-    """For a parallel run (``-n auto --dist loadgroup``): a file's tests stay on one worker,
-    so a module's fixture (a stack, a quick evaluation) is built once; and the files marked
-    ``realtime`` share one worker, one at a time, so two stacks whose bounds are in wall time
-    never compete for the cores (the other workers take the work in sensor time)."""
-    for item in items:
-        group = "realtime" if item.get_closest_marker("realtime") else item.nodeid.split("::")[0]
-        item.add_marker(pytest.mark.xdist_group(group))
-
-
 def pytest_sessionfinish(session):
     if hasattr(session.config, "workeroutput"):      # a pytest-xdist worker tells the main one
         session.config.workeroutput["figure_files"] = sorted(session.config.stash[FIGURE_FILES])

@@ -9,7 +9,9 @@ from services.sim.calibrate import STRIPS, calibrate, exponents, measure_thresho
 from services.sim.core import Chassis
 from shared.config import load_config
 
-pytestmark = pytest.mark.integration   # closed-loop drives and real processes: `make test` only
+# `make test` only; the fixture is 26 drives of 18-36 s of sim time (about 70 s here, more on a
+# loaded machine), so its guard against a hang is longer than pytest's 180 s
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
 
 @pytest.fixture(scope="module")
