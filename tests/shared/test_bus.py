@@ -296,11 +296,12 @@ def test_oversized_payloads_are_refused_before_queueing(bus_pair):
     raw = client.session.declare_publisher(server.keys["goal"],
                                            congestion_control=zenoh.CongestionControl.BLOCK)
     raw.put(b"\x00" * 5000)
+    # counted on arrival; nothing orders it against another key's messages, so wait for it
+    assert wait_until(lambda: key_stats(server, "goal").refused == 1)
     raw.undeclare()
-    client.publisher(IMU, block=True).put(imu(0))      # same link: arrives after the junk
+    client.publisher(IMU, block=True).put(imu(0))      # and the link still serves
     assert wait_until(lambda: len(got) == 1)
-    assert server.snapshot(1.0).keys["goal"].refused == 1
-    assert server.waiting("goal") == 0
+    assert isinstance(got[0], m.Imu) and server.waiting("goal") == 0
 
 
 def test_sensor_clock_refuses_stamps_far_off_and_recovers_from_a_jump():
