@@ -100,10 +100,11 @@ def wait_until(predicate, timeout: float = 5.0, period: float = 0.02) -> bool:
 
 
 def first_reply(bus: Bus, name: str, request: m.Message, timeout: float = 10.0,
-                per_try: float = 3.0):
+                per_try: float = 3.0, period: float = 0.02):
     """The reply to ``request`` once the queryable ``name`` answers: its declaration reaches
     the asking session some time after the answering one makes it, and a query before that
-    finds no one (and returns at once: ``per_try`` bounds a query that found it)."""
+    finds no one (and returns at once: ``per_try`` bounds a query that found it); asked
+    every ``period`` until then."""
     from shared.bus import RequestError
 
     deadline = time.monotonic() + timeout
@@ -113,6 +114,7 @@ def first_reply(bus: Bus, name: str, request: m.Message, timeout: float = 10.0,
         except RequestError:
             if time.monotonic() > deadline:
                 raise
+            time.sleep(period)
 
 
 def key_stats(bus: Bus, key: str) -> m.KeyStats:
