@@ -22,19 +22,14 @@ pytestmark = pytest.mark.integration   # closed-loop drives and real processes: 
 
 
 @pytest.fixture(scope="module")
-def session(mini_session) -> Path:
-    return mini_session
-
-
-@pytest.fixture(scope="module")
-def trained(session, tmp_path_factory) -> Path:
+def trained(mini_session, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("models")
-    assert main(["train", "all", str(session), "-o", str(out), "--profile", "quick",
+    assert main(["train", "all", str(mini_session), "-o", str(out), "--profile", "quick",
                  "--no-progress"]) == 0
     return out
 
 
-def test_quick_training_makes_models_the_terrain_service_serves(trained, session):
+def test_quick_training_makes_models_the_terrain_service_serves(trained, mini_session):
     from services.terrain.backends import make_backend
     from services.terrain.config import TerrainSettings
     from services.terrain.core import TerrainCore
@@ -42,7 +37,7 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
     from training.sessions import load_session
 
     ts = TerrainSettings()
-    frames = load_session(session)
+    frames = load_session(mini_session)
     cam = PinholeCamera.from_settings(load_config(env={}).camera)
     for name, kind in (("rca", "rca"), ("semantic", "semantic"), ("semantic-comfort", "semantic")):
         backend = make_backend(name, ts, str(trained / f"{name}.onnx"))
@@ -69,15 +64,15 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, session
     assert agreement and float(agreement.group(1)) >= 99.9, report
 
 
-def test_training_is_deterministic_and_resumes(trained, session, tmp_path):
+def test_training_is_deterministic_and_resumes(trained, mini_session, tmp_path):
     """A fresh run gives the same models bit for bit; a run in the same work folder reuses
     every step."""
     import onnxruntime as ort
 
     fresh, again = tmp_path / "fresh", tmp_path / "again"
-    assert main(["train", "all", str(session), "-o", str(fresh), "--profile", "quick",
+    assert main(["train", "all", str(mini_session), "-o", str(fresh), "--profile", "quick",
                  "--no-progress"]) == 0
-    assert main(["train", "all", str(session), "-o", str(again), "--profile", "quick",
+    assert main(["train", "all", str(mini_session), "-o", str(again), "--profile", "quick",
                  "--no-progress", "--work", str(trained / "work")]) == 0
     x = np.random.default_rng(0).normal(size=(4, 3, 32, 32)).astype(np.float32)
     want = ort.InferenceSession(str(trained / "rca.onnx")).run(None, {"patches": x})
@@ -148,13 +143,13 @@ def test_states_are_estimated_when_only_imu_and_odom_were_recorded(tmp_path):
                         abs_tol=1e-6)
 
 
-def test_a_parallel_dataset_build_has_the_serial_bytes(session, tmp_path):
+def test_a_parallel_dataset_build_has_the_serial_bytes(mini_session, tmp_path):
     """``rca dataset build --jobs 2``: one process per session, the same dataset."""
     import shutil
 
     other = tmp_path / "mini_b.mcap"
-    shutil.copy(session, other)
-    paths = [str(session), str(other)]
+    shutil.copy(mini_session, other)
+    paths = [str(mini_session), str(other)]
     assert main(["dataset", "build", *paths, "-o", str(tmp_path / "serial"),
                  "--profile", "quick"]) == 0
     assert main(["dataset", "build", *paths, "-o", str(tmp_path / "parallel"),
