@@ -50,6 +50,9 @@ KEEP_SLACK = 100        # a keep=N inbox may hold this many times limits.inbox_m
 SHM_MIN_BYTES = 64 * 1024    # payloads from this size are written into shared memory
 
 
+RETRY_S = 0.1       # s between the queries of a request that waits for its service
+
+
 class RequestError(RuntimeError):
     """A query got an error reply, or none."""
 
@@ -373,23 +376,35 @@ class Bus:
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
-    def request(self, name: str, request: m.Message, timeout: float = 3.0) -> Any:
+    def request(self, name: str, request: m.Message, timeout: float = 3.0, *,
+                wait_for_service: bool = False) -> Any:
         """Send a query and return the decoded reply (the key's reply model); raises
-        :class:`RequestError`."""
+        :class:`RequestError`.  A query that finds no one answering ``name`` ends at once;
+        with ``wait_for_service`` it is sent again every ``RETRY_S`` until someone answers or
+        ``timeout`` has passed (a tool asking a service that is still starting, or whose
+        queryable's declaration has not reached this session yet)."""
         request_model = request_of(name)
         if not isinstance(request, request_model):
             raise TypeError(f"{name} takes {request_model.__name__}, not {type(request).__name__}")
         key = self.keys[name]
-        for reply in self.session.get(key, payload=encode(request), timeout=timeout):
-            if reply.ok is not None:
-                return decode(model_of(name), reply.ok.payload.to_bytes(), key)
-            raw = reply.err.payload.to_bytes() if reply.err is not None else b""
-            try:
-                err = decode(m.ErrorReply, raw, key)
-            except DecodeError:
-                raise RequestError(f"{key}: error reply: {raw!r}") from None
-            raise RequestError(f"{key}: {err.error}")
-        raise RequestError(f"{key}: no reply within {timeout:g} s (is the service running?)")
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            for reply in self.session.get(key, payload=encode(request), timeout=max(left, 0.01)):
+                if reply.ok is not None:
+                    return decode(model_of(name), reply.ok.payload.to_bytes(), key)
+                raw = reply.err.payload.to_bytes() if reply.err is not None else b""
+                try:
+                    err = decode(m.ErrorReply, raw, key)
+                except DecodeError:
+                    raise RequestError(f"{key}: error reply: {raw!r}") from None
+                raise RequestError(f"{key}: {err.error}")
+            if time.monotonic() >= deadline - RETRY_S / 2:
+                raise RequestError(f"{key}: no reply within {timeout:g} s "
+                                   "(is the service running?)")
+            if not wait_for_service:
+                raise RequestError(f"{key}: no service answers it (is the service running?)")
+            time.sleep(RETRY_S)
 
     # --- liveliness -----------------------------------------------------------------------
 

@@ -71,14 +71,15 @@ def tool_config(args: argparse.Namespace, prog: str) -> VehicleConfig:
 def ask(args: argparse.Namespace, prog: str, key: str, request, *, timeout: float = 10.0,
         identity: str = "operator"):
     """One query from a command-line tool (``prog``, e.g. "rca adapt") as ``identity``: the
-    reply, or None after saying why there is none."""
+    reply, or None after saying why there is none.  A service still starting (``rca adapt
+    status`` right after ``rca up --adapt``) is waited for, up to ``timeout``."""
     from shared.bus import Bus, RequestError
 
     cfg = tool_config(args, prog)
     try:
         with Bus(cfg, f"{prog.split()[1]}-cli", stats=False, wait_s=3.0,
                  identity=identity) as bus:
-            return bus.request(key, request, timeout=timeout)
+            return bus.request(key, request, timeout=timeout, wait_for_service=True)
     except (ConnectionError, RequestError) as exc:
         print(f"{prog}: {exc}")
         return None

@@ -99,26 +99,6 @@ def wait_until(predicate, timeout: float = 5.0, period: float = 0.02) -> bool:
     return predicate()
 
 
-def first_reply(bus: Bus, name: str, request: m.Message, timeout: float = 10.0,
-                per_try: float = 3.0):
-    """The reply to ``request`` once the queryable ``name`` answers: its declaration reaches
-    the asking session some time after the answering one makes it, and a query before that
-    finds no one (and returns at once: ``per_try`` bounds a query that found it)."""
-    from shared.bus import RequestError
-
-    replies = []
-
-    def answered() -> bool:
-        try:
-            replies.append(bus.request(name, request, timeout=per_try))
-            return True
-        except RequestError:
-            return False
-
-    assert wait_until(answered, timeout), f"{name}: no reply within {timeout} s"
-    return replies[-1]
-
-
 def key_stats(bus: Bus, key: str) -> m.KeyStats:
     """``key``'s counters on ``bus`` so far; zeros before its first message, so that a
     ``wait_until`` predicate is false, not an exception, until the key is counted."""

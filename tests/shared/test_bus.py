@@ -14,7 +14,7 @@ import pytest
 from shared import messages as m
 from shared.bus import Bus, RequestError
 from shared.codec import encode
-from tests.conftest import first_reply, key_stats, loopback_config, wait_until
+from tests.conftest import key_stats, loopback_config, wait_until
 
 IMU = "sensors/imu"
 
@@ -131,7 +131,7 @@ def test_queryable_replies_and_errors(bus_pair):
     server, client = bus_pair
     server.queryable("terrain/backend", backend_handler)
     req = m.BackendRequest(header=m.Header(stamp=1))
-    reply = first_reply(client, "terrain/backend", req)
+    reply = client.request("terrain/backend", req, timeout=10.0, wait_for_service=True)
     assert reply.current == "rca" and reply.available == ["rca", "semantic"]
     with pytest.raises(RequestError, match="unknown backend 'nope'"):
         client.request("terrain/backend", m.BackendRequest(header=m.Header(stamp=1), op="set",
@@ -147,9 +147,46 @@ def test_queryable_replies_and_errors(bus_pair):
 
 def test_request_without_server_says_so(bus_pair):
     _, client = bus_pair
-    with pytest.raises(RequestError, match="no reply"):
+    # nobody answers the key: the query ends at once (not after its 30 s), and says so
+    with pytest.raises(RequestError, match="no service answers"):
         client.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0)),
-                       timeout=0.5)
+                       timeout=30.0)
+
+
+class CountedGets:
+    """A session whose queries are counted: ``empty`` is set once a query found no one."""
+
+    def __init__(self, session):
+        self._session, self.empty = session, threading.Event()
+
+    def __getattr__(self, name):
+        return getattr(self._session, name)
+
+    def get(self, *args, **kwargs):
+        replies = list(self._session.get(*args, **kwargs))
+        if not replies:
+            self.empty.set()
+        return replies
+
+
+def test_a_request_that_waits_for_its_service_is_answered_once_the_service_is_up(bus_pair):
+    """``rca adapt status`` right after ``rca up --adapt``: the learner is still starting."""
+    server, client = bus_pair
+    counted = CountedGets(client.session)
+    client.session = counted
+    replies: list = []
+    asker = threading.Thread(target=lambda: replies.append(client.request(
+        "terrain/backend", m.BackendRequest(header=m.Header(stamp=1)), timeout=30.0,
+        wait_for_service=True)))
+    try:
+        asker.start()
+        assert counted.empty.wait(10)          # it asked, and no one answered
+        server.queryable("terrain/backend", backend_handler)
+        asker.join(30)
+        assert replies and replies[0].current == "rca"
+    finally:
+        asker.join(30)
+        client.session = counted._session
 
 
 def test_liveliness_and_stats_message(endpoint):

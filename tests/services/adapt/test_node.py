@@ -11,7 +11,7 @@ from services.terrain.config import TerrainSettings
 from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.wiring import CoreNode
-from tests.conftest import first_reply, wait_until
+from tests.conftest import wait_until
 from tests.services.adapt.conftest import CAM
 
 
@@ -31,7 +31,8 @@ def test_reset_hands_the_shipped_model_to_the_terrain_service_over_the_bus(bus_p
             return bool(control("status").last_swap)
 
         reset = m.AdaptRequest(header=m.Header(stamp=0), op="reset")
-        assert first_reply(server, "adapt/control", reset).pairs == 0
+        assert server.request("adapt/control", reset, timeout=10.0,
+                              wait_for_service=True).pairs == 0
         assert wait_until(swapped, 10)
         assert control("status").last_swap == \
             "rca.onnx: not handed over: the terrain service serves geometric"
