@@ -139,13 +139,19 @@ class CoreNode:
     passes a function that queues the call instead.  A ``ValueError`` from a handler is the core
     refusing that input (a frame that does not fit the camera): it is counted
     per key in ``refused`` and logged at a limited rate, and serving goes on.
+
+    What a handler returns that is not a declared output's message goes to ``emit`` (the
+    ROS 2 bridge's samples for rmw_zenoh's keys); without ``emit`` it is an error.  Input
+    that is not on the key table (rviz's ``/goal_pose``) reaches the core through
+    :meth:`call` too, from the node's own subscription.
     """
 
     def __init__(self, bus, core: Core,
-                 deliver: Callable[[str, Callable, Any], None] | None = None):
+                 deliver: Callable[[str, Callable, Any], None] | None = None,
+                 emit: Callable[[Any], None] | None = None):
         from shared.logs import RateLimitedLog
 
-        self.bus, self.core = bus, core
+        self.bus, self.core, self._emit = bus, core, emit
         self._pubs = {model: bus.publisher(key) for model, key in output_keys([core]).items()}
         self.refused: dict[str, int] = {}
         self._errors = RateLimitedLog(log)
@@ -235,7 +241,14 @@ class CoreNode:
 
     def publish(self, result: Any) -> None:
         for msg in messages_of(result):
-            self._pubs[type(msg)].put(msg)
+            pub = self._pubs.get(type(msg))
+            if pub is not None:
+                pub.put(msg)
+            elif self._emit is not None:
+                self._emit(msg)
+            else:
+                raise TypeError(f"{type(self.core).__name__} returned a {type(msg).__name__}, "
+                                f"the message of none of its outputs")
 
     def counters(self) -> dict[str, int]:
         own = dict(getattr(self.core, "counters", {}))

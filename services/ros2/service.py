@@ -5,6 +5,5 @@ from shared.manifest import ServiceSpec
 SERVICE = ServiceSpec(
     name="ros2", module="services.ros2.__main__", order=60,
     help="the stack on ROS 2's wire (rmw_zenoh), no ROS needed",
-    reads=("terrain/costmap", "odom", "sensors/imu", "comfort", "sensors/camera/image",
-           "cmd_vel"),          # services/ros2/bridge.py's PUBLISHED (a test keeps them equal)
+    core="services.ros2.core:Ros2Core",
     launch=lambda a: None if a.ros2 is None else ["--domain", str(a.ros2)])

@@ -45,9 +45,9 @@ def test_commands_identities_sections_and_the_monitor_derive_from_the_specs():
     assert all(t.writers == (OWN,) or set(t.writers) <= set(IDENTITIES) for t in TOPICS)
 
 
-def test_the_ros2_bridge_reads_what_its_manifest_says():
+def test_the_ros2_bridges_core_takes_every_key_it_puts_on_ros():
     from services.ros2.bridge import PUBLISHED
-    assert tuple(dict.fromkeys(key for key, *_ in PUBLISHED)) == service("ros2").reads
+    assert tuple(dict.fromkeys(key for key, *_ in PUBLISHED)) == inputs(service("ros2"))
 
 
 def _up_args(*argv: str) -> argparse.Namespace:

@@ -253,3 +253,30 @@ def test_a_goal_pose_must_be_finite_in_odom_and_within_the_map():
                       (pose(float("nan"), 0.0), "finite")):
         with pytest.raises(ValueError, match=says):
             b.goal_of(bad, 7, chair, reach=20.0)
+
+
+def test_the_core_turns_keys_into_ros_samples_and_a_goal_pose_into_a_goal():
+    """The bridge's core alone (no bus): a costmap with a confidence layer is two samples, an
+    odometry moves the map's centre, and a /goal_pose is a goal stamped with the newest
+    stamp seen, or refused with the reason."""
+    from services.ros2.core import Ros2Core
+
+    core = Ros2Core(reach=20.0)
+    pose = "geometry_msgs/msg/PoseStamped"
+    with pytest.raises(ValueError, match="no sensor time"):
+        core.on_goal_pose(_rviz_goal(1.0, 1.0), pose)
+    cm = m.Costmap(header=m.Header(stamp=5, frame_id="base_link"), resolution=0.1,
+                   origin_x=0.0, origin_y=-0.4, cost=np.full((8, 8), 0.25, np.float32),
+                   confidence=np.ones((8, 8), np.float32), backend="rca")
+    samples = core.on_costmap(cm)
+    assert [(s.topic, s.stamp) for s in samples] == [("/rca/costmap", 5), ("/rca/confidence", 5)]
+    grid = b.deserialize(samples[0].payload, samples[0].rostype)
+    assert set(np.asarray(grid.data)) == {25}
+    core.on_odom(m.Odometry(header=m.Header(stamp=9, frame_id="odom"),
+                            pose=m.Pose(position=m.Vector3(x=30.0, y=-5.0))))
+    goal = core.on_goal_pose(_rviz_goal(45.0, -20.0), pose)
+    assert (goal.point.x, goal.point.y, goal.header.stamp) == (45.0, -20.0, 9)
+    with pytest.raises(ValueError, match="outside the map"):
+        core.on_goal_pose(_rviz_goal(0.0, 0.0), pose)
+    with pytest.raises(ValueError, match="not a geometry_msgs"):
+        core.on_goal_pose(b"\x00\x01junk", pose)
