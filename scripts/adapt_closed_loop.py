@@ -32,41 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
-def adaptation_drive(models: Path) -> Path:
-    from services.adapt.config import AdaptSettings
-    from services.adapt.core import AdaptCore
-    from services.estimator.core import EstimatorCore
-    from services.sim.core import SimCore
-    from services.stack.adapting import hand_over
-    from services.terrain.backends import make_backend
-    from services.terrain.config import TerrainSettings
-    from services.terrain.core import TerrainCore
-    from shared.camera import PinholeCamera
-    from shared.config import load_config
-    from shared.wiring import LockStep
-    from training.confidence import field
-
-    cfg = load_config(env={})
-    cam = PinholeCamera.from_settings(cfg.camera)
-    s = TerrainSettings(models={"rca": str(models / "rca.onnx")}, models_dir=str(models))
-    terrain = TerrainCore(s, cam, make_backend("rca", s))
-    adapt = AdaptCore(AdaptSettings(export_every_s=10.0), models, cam)
-    sim = SimCore(field({"terrain": "cobbles"}), cfg, seed=0)
-    loop = LockStep([sim, EstimatorCore.from_config(cfg), terrain, adapt])
-    while not sim.route_done:
-        loop.step(sim)
-        hand_over(adapt, terrain)
-    assert adapt.serving, "the adaptation drive exported no model"
-    print(f"adaptation drive: {adapt.learnt} patches, {adapt.exports} models; the last: "
-          f"{adapt.serving}")
-    return models / adapt.serving
-
-
 def main() -> int:
     from evaluation.runs import run_lockstep
     from evaluation.statistics import paired
     from services.sim import scenario as scenarios
+    from services.stack.adapting import adaptation_drive
     from shared.config import load_config
+    from training.confidence import field
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
@@ -76,7 +48,7 @@ def main() -> int:
         models = Path(tmp)
         for name in ("rca.onnx", "rca-labels.onnx"):
             shutil.copyfile(MODELS / name, models / name)
-        adapted = adaptation_drive(models)
+        adapted = adaptation_drive(models, field({"terrain": "cobbles"}), load_config(env={}))
         for rule, min_confidence in (("as configured", None), ("ablation: confidence off", 0.0)):
             results = []
             for label, model in (("cold", models / "rca.onnx"), ("adapted", adapted)):

@@ -72,7 +72,8 @@ def measure(cfg: VehicleConfig, model: str, frames: int = 8, seed: int = 0) -> d
             "mean_confidence_trained": float(seen.mean()),
             "mean_confidence_unseen": float(unseen.mean()),
             "patches": {"trained": int(len(seen)), "unseen": int(len(unseen))},
-            "grounds": {k: {"unseen": g["unseen"], "confidence": float(g["confidence"].mean()),
+            "grounds": {k: {"terrain": g["terrain"], "unseen": g["unseen"],
+                            "confidence": float(g["confidence"].mean()),
                             "below_half": float(np.mean(g["confidence"] < 0.5)),
                             "cost": float(g["cost"].mean())} for k, g in grounds.items()}}
 

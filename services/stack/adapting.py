@@ -3,9 +3,20 @@ through its checked, warmed swap, as ``services/adapt/node.py`` hands them over 
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from services.adapt.config import AdaptSettings
 from services.adapt.core import AdaptCore
+from services.estimator.core import EstimatorCore
+from services.sim.core import SimCore
+from services.sim.scenario import Scenario
+from services.terrain.backends import make_backend
+from services.terrain.config import TerrainSettings
 from services.terrain.core import TerrainCore
 from shared import messages as m
+from shared.camera import PinholeCamera
+from shared.config import VehicleConfig
+from shared.wiring import LockStep
 
 
 def hand_over(adapt: AdaptCore, terrain: TerrainCore) -> None:
@@ -26,3 +37,24 @@ def hand_over(adapt: AdaptCore, terrain: TerrainCore) -> None:
             adapt.on_swapped(name, f"refused: {exc}")
         else:
             adapt.on_swapped(name, "")
+
+
+def adaptation_drive(models: Path, scene: Scenario, cfg: VehicleConfig, seed: int = 0,
+                     export_every_s: float = 10.0) -> Path:
+    """One drive of ``scene``'s route in lock-step with the simulator, the estimator, the
+    terrain service and ``rca adapt`` (``[adapt]`` defaults but ``export_every_s``), from
+    ``models``' rca.onnx: the path of the last model the learner exported and served."""
+    cam = PinholeCamera.from_settings(cfg.camera)
+    s = TerrainSettings(models={"rca": str(models / "rca.onnx")}, models_dir=str(models))
+    terrain = TerrainCore(s, cam, make_backend("rca", s))
+    adapt = AdaptCore(AdaptSettings(export_every_s=export_every_s), models, cam)
+    sim = SimCore(scene, cfg, seed=seed)
+    loop = LockStep([sim, EstimatorCore.from_config(cfg), terrain, adapt])
+    while not sim.route_done:
+        loop.step(sim)
+        hand_over(adapt, terrain)
+    if adapt.serving is None:
+        raise RuntimeError(f"the adaptation drive over {scene.name} exported no model")
+    print(f"adaptation drive over {scene.name}: {adapt.learnt} patches, {adapt.exports} "
+          f"models; the last: {adapt.serving}")
+    return models / adapt.serving
