@@ -49,6 +49,8 @@ class Input:
     ``ask``: a queryable that holds the key's current state (the base's latched estop):
     at start the node asks it until it answers and hands the answer to the handler;
     until then the handler has ``unknown``, the safe assumption.
+    ``keyed``: the handler takes ``(key, msg)``, so one method serves several keys (the
+    view's); the key is the declared one (``stats/*`` for a wildcard).
     """
 
     handler: str
@@ -56,6 +58,7 @@ class Input:
     urgent: bool = False
     ask: str | None = None
     unknown: m.Message | None = None
+    keyed: bool = False
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,8 @@ def output_keys(cores: Iterable[Core]) -> dict[type[m.Message], str]:
 
 
 def handlers(core: Core) -> dict[str, Callable[[Any], Any]]:
-    """Key -> the bound core method that takes it; a declaration naming no method is refused."""
+    """Key -> the bound core method that takes its message (with the key first, for a
+    ``keyed`` input); a declaration naming no method is refused."""
     out = {}
     for key, inp in core.INPUTS.items():
         topic(key)   # a key outside the table is refused here, not at the first message
@@ -122,7 +126,7 @@ def handlers(core: Core) -> dict[str, Callable[[Any], Any]]:
         if not callable(fn):
             raise ValueError(f"{type(core).__name__}.INPUTS[{key!r}] names {inp.handler!r}, "
                              f"which is not a method")
-        out[key] = fn
+        out[key] = partial(fn, key) if inp.keyed else fn
     return out
 
 
@@ -228,7 +232,7 @@ class CoreNode:
         prepared = prepare(request)
         return cls._answer(deliver, key, lambda req: method(req, prepared), request)
 
-    def call(self, key: str, handler: Callable[[Any], Any], msg: m.Message) -> None:
+    def call(self, key: str, handler: Callable[[Any], Any], msg: Any) -> None:
         """Hand ``msg`` to the core and publish what it returns."""
         try:
             with self._lock:

@@ -1,61 +1,23 @@
-"""The Foxglove view's node (``rca view``): the bus into a Foxglove WebSocket server, and the
-app's goals and estops back onto the bus."""
+"""The Foxglove view's node (``rca view``): the core (``core.py``) on the bus, what it gives
+into a Foxglove WebSocket server, and the app's goals and estops through the core back
+onto the bus."""
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
 import time
+from functools import partial
 
-from services.view.service import VIEWED
+from services.view.core import Confirm, ViewCore, Viewed
 from shared import messages as m
+from shared.wiring import CoreNode
 
 log = logging.getLogger("rca.view")
 
-CLIENT_TOPICS = ("/rca/goal", "/rca/estop")
 CONFIRMATION = "/rca/estop/confirmation"
 CONFIRM_TRIES, CONFIRM_TIMEOUT = 8, 0.25     # s per ask: the base latches as the put lands
-
-
-class Decimator:
-    """At most ``hz`` messages a second per key, by sensor time."""
-
-    def __init__(self, hz: float | None):
-        self.period = int(1e9 / hz) if hz else 0
-        self.next: dict[str, int] = {}
-
-    def due(self, key: str, stamp: int) -> bool:
-        if not self.period:
-            return True
-        if stamp < self.next.get(key, -1):
-            return False
-        self.next[key] = stamp + self.period
-        return True
-
-
-def client_message(topic: str, data: bytes, stamp: int) -> tuple[str, m.Message]:
-    """A message the app published, as the key and message it means (ValueError if not)."""
-    try:
-        body = json.loads(data)
-    except ValueError as exc:
-        raise ValueError(f"{topic}: not JSON: {exc}") from None
-    if not isinstance(body, dict):
-        raise ValueError(f"{topic}: a JSON object, please")
-    header = m.Header(stamp=stamp, frame_id="odom")
-    if topic == "/rca/estop":
-        return "estop", m.EStop(header=header, engaged=bool(body.get("engaged", True)),
-                                reason=str(body.get("reason", "from Foxglove")))
-    if topic == "/rca/goal":
-        if "heading" in body:
-            return "goal", m.Goal(header=header, heading=float(body["heading"]))
-        if body.get("cancel"):
-            return "goal", m.Goal(header=header)
-        return "goal", m.Goal(header=header, point=m.Point2D(x=float(body["x"]),
-                                                             y=float(body["y"])),
-                              tolerance=float(body.get("tolerance", 0.3)))
-    raise ValueError(f"{topic}: not a topic the app may publish on")
 
 
 class View:
@@ -73,14 +35,14 @@ class View:
         self.ctx = foxglove.Context()
         self.mapping = FoxgloveMapping(self.ctx, live=True)
         self.inbox: queue.Queue = queue.Queue(maxsize=64)
-        self.dropped = self.refused = 0
-        self._pubs = {k: bus.publisher(k) for k in ("goal", "estop")}
-        self._limits = {"camera_hz": Decimator(args.camera_hz),
-                        "state_hz": Decimator(args.state_hz), None: Decimator(None)}
+        self.dropped = 0
+        self._pubs = {k: bus.publisher(k) for k in ("goal", "estop")} if args.allow_publish \
+            else {}
         self._client_channels: dict[int, str] = {}
         self._confirmation = foxglove.Channel(CONFIRMATION, message_encoding="json",
                                               context=self.ctx)
         self._to_confirm: queue.Queue = queue.Queue()
+        self.core = ViewCore(args.camera_hz, args.state_hz)
         self.server = foxglove.start_server(
             name="rca", host=args.host, port=args.port, context=self.ctx,
             capabilities=[Capability.ClientPublish] if args.allow_publish else [],
@@ -92,24 +54,25 @@ class View:
         self._confirmer = threading.Thread(target=self._confirm_loop, name="rca-view-confirm",
                                            daemon=True)
         self._confirmer.start()
-        for key, limit in VIEWED.items():
-            keep = 1 if limit == "camera_hz" else None
-            bus.subscribe(key, lambda msg, key=key, limit=limit: self._on(key, limit, msg),
-                          keep=keep)
-        bus.add_counters(lambda: {"dropped": self.dropped, "refused_from_app": self.refused})
+        self.node = CoreNode(bus, self.core, emit=self._emit)
+        bus.add_counters(lambda: {"dropped": self.dropped})
 
     @property
     def port(self) -> int:
         return self.server.port
 
-    def _on(self, key: str, limit, msg: m.Stamped) -> None:
-        name = key if "*" not in key else f"stats/{getattr(msg, 'service', '')}"
-        if not self._limits[limit].due(name, msg.header.stamp):
-            return
-        try:
-            self.inbox.put_nowait((self.bus.keys[name], msg))
-        except queue.Full:
-            self.dropped += 1
+    def _emit(self, item) -> None:
+        """What the core gives, on the bus's dispatcher (or the server's thread): only
+        queued here, for the mapping thread, the confirmer or the bus."""
+        if isinstance(item, Viewed):
+            try:
+                self.inbox.put_nowait((self.bus.keys[item.key], item.msg))
+            except queue.Full:
+                self.dropped += 1
+        elif isinstance(item, Confirm):
+            self._to_confirm.put(item.sent)
+        else:
+            self._pubs["estop" if isinstance(item, m.EStop) else "goal"].put(item)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -123,20 +86,10 @@ class View:
                 log.exception("view: %s could not be mapped", key)
 
     def from_app(self, topic: str, data: bytes) -> None:
-        """Called by the server for a message the app published: checked, stamped in the
-        stack's sensor time (the newest stamp the view has seen), then put."""
-        try:
-            now = self.bus.sensor_now
-            if not now:
-                raise ValueError(f"{topic}: no sensor time seen yet, nothing to stamp it with")
-            key, msg = client_message(topic, data, now)
-        except (ValueError, KeyError, TypeError) as exc:
-            self.refused += 1
-            log.warning("view: refused from the app: %s", exc)
-            return
-        self._pubs[key].put(msg)
-        if key == "estop":
-            self._to_confirm.put(msg)
+        """Called by the server for a message the app published: through the core (which
+        checks it and stamps it in the stack's sensor time), then put; a refusal is counted
+        (``refused <topic>``) and logged."""
+        self.node.call(topic or "(an unknown channel)", partial(self.core.from_app, topic), data)
 
     def _confirm_loop(self) -> None:
         """Each estop the app sent, confirmed by the base's latched state (asked here, never
@@ -165,6 +118,7 @@ class View:
                 "engaged": reply.engaged, "reason": reply.reason, "stamp": reply.header.stamp}
 
     def close(self) -> None:
+        self.node.close()
         self._stop.set()
         self._to_confirm.put(None)
         self._thread.join(timeout=2.0)

@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import threading
 
+import pytest
+
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.sim.node import SimNode
 from shared import messages as m
 from shared.bus import Bus
 from shared.config import load_config
+from shared.wiring import CoreNode, Input, LockStep
 from tests.conftest import loopback_config, wait_until
 
 
@@ -102,3 +105,44 @@ def test_an_answer_prepares_outside_the_core_then_reaches_it_through_deliver(bus
     loop_core = _Swapper()
     assert LockStep([loop_core]).ask("terrain/backend").current == ""   # request: no name
     assert [s for s, _ in loop_core.seen] == ["load", "swap"]
+
+
+class _Keyed:
+    """One method for two keys (as the view's core), told which key each message came on."""
+
+    INPUTS = {"goal": Input("on_any", keyed=True), "estop": Input("on_any", keyed=True)}
+    OUTPUTS: tuple[str, ...] = ()
+
+    def __init__(self):
+        self.seen: list[tuple[str, int]] = []
+
+    def on_any(self, key: str, msg: m.Stamped) -> None:
+        self.seen.append((key, msg.header.stamp))
+
+
+def test_a_keyed_input_hands_its_handler_the_key():
+    core = _Keyed()
+    loop = LockStep([core])
+    loop.publish(m.Goal(header=m.Header(stamp=1)), "goal")
+    loop.publish(m.EStop(header=m.Header(stamp=2), engaged=True), "estop")
+    assert core.seen == [("goal", 1), ("estop", 2)]
+
+
+class _Undeclared:
+    """A core that returns a message of no output it declares."""
+
+    INPUTS = {"goal": Input("on_goal")}
+    OUTPUTS: tuple[str, ...] = ()
+
+    def on_goal(self, msg: m.Goal) -> m.Goal:
+        return msg
+
+
+def test_what_a_core_returns_beyond_its_outputs_goes_to_emit_or_is_an_error(bus_pair):
+    server, _ = bus_pair
+    goal = m.Goal(header=m.Header(stamp=3))
+    emitted: list = []
+    CoreNode(server, _Undeclared(), emit=emitted.append).call("goal", _Undeclared().on_goal, goal)
+    assert emitted == [goal]
+    with pytest.raises(TypeError, match="none of its outputs"):
+        CoreNode(server, _Undeclared()).call("goal", _Undeclared().on_goal, goal)
