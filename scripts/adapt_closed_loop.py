@@ -14,8 +14,12 @@ The rules, written before any run:
   evaluation's bootstrap 95 % interval (``evaluation.statistics.paired``).
 - **Ablation, beside**: the same with the planner's confidence rule off
   (``[planner] min_confidence = 0``), to show what the learnt cost alone does.
+- **Beside, with ``--reference``** (added after the runs above, before its own): the
+  model trained offline on drives that include cobbles (``scripts/adapt_reference.py``)
+  in the same runs, and its paired difference against cold: what knowing the setts from
+  training would give on this layout.
 
-    python scripts/adapt_closed_loop.py [--seeds 5]
+    python scripts/adapt_closed_loop.py [--seeds 5] [--reference R/models/rca.onnx]
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ def main() -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--reference", type=Path, help="a reference rca.onnx, run beside")
     args = parser.parse_args()
     scene = scenarios.load("setts_bypass")
     with tempfile.TemporaryDirectory() as tmp:
@@ -51,7 +56,10 @@ def main() -> int:
         adapted = adaptation_drive(models, field({"terrain": "cobbles"}), load_config(env={}))
         for rule, min_confidence in (("as configured", None), ("ablation: confidence off", 0.0)):
             results = []
-            for label, model in (("cold", models / "rca.onnx"), ("adapted", adapted)):
+            arms = [("cold", models / "rca.onnx"), ("adapted", adapted)]
+            if args.reference:
+                arms.append(("reference", args.reference))
+            for label, model in arms:
                 cfg = load_config(env={})
                 cfg.sections.setdefault("terrain", {})["models"] = {"rca": str(model)}
                 if min_confidence is not None:
@@ -63,10 +71,10 @@ def main() -> int:
                           f"{r.time_s:5.1f} s, path x{r.path_ratio:.2f}, PMI z "
                           f"{r.pmi['z']:.2f}, cobbles under a wheel "
                           f"{100 * r.wheel_share.get('cobbles', 0.0):.1f} %")
-            d = paired(results, reference="adapted")[scene.name]["cold"]
-            z = d["PMI z"]
-            print(f"{rule}: PMI z adapted - cold {z['diff']:+.2f} [{z['low']:+.2f}, "
-                  f"{z['high']:+.2f}] over {z['n']} seeds: {z['verdict']}")
+            for arm, _model in arms[1:]:
+                z = paired(results, reference=arm)[scene.name]["cold"]["PMI z"]
+                print(f"{rule}: PMI z {arm} - cold {z['diff']:+.2f} [{z['low']:+.2f}, "
+                      f"{z['high']:+.2f}] over {z['n']} seeds: {z['verdict']}")
     return 0
 
 
