@@ -48,9 +48,7 @@ log = logging.getLogger("rca.bus")
 STATS_PERIOD_S = 1.0
 KEEP_SLACK = 100        # a keep=N inbox may hold this many times limits.inbox_messages
 SHM_MIN_BYTES = 64 * 1024    # payloads from this size are written into shared memory
-
-
-RETRY_S = 0.1       # s between the queries of a request that waits for its service
+RETRY_S = 0.1           # s between the queries of a request that waits for its service
 
 
 class RequestError(RuntimeError):

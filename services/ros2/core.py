@@ -7,14 +7,16 @@ rmw_zenoh's keys.  The wire format is ``services/ros2/bridge.py``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from services.ros2 import bridge as b
 from shared import messages as m
 from shared.wiring import Input
 
 #: our key -> (ROS topic, ROS type, converter) for each topic it goes out on
-TOPICS: dict[str, list[tuple[str, str, object]]] = {}
+TOPICS: dict[str, list[tuple[str, str, Callable[[Any], Any]]]] = {}
 for _key, _topic, _rostype, _convert in b.PUBLISHED:
     TOPICS.setdefault(_key, []).append((_topic, _rostype, _convert))
 
@@ -48,7 +50,7 @@ class Ros2Core:
         self.now = max(self.now, msg.header.stamp)
         out = []
         for ros_topic, rostype, convert in TOPICS[key]:
-            ros_msg = convert(msg)  # type: ignore[operator]
+            ros_msg = convert(msg)
             if ros_msg is not None:
                 out.append(RosSample(ros_topic, rostype, b.serialize(ros_msg, rostype),
                                      msg.header.stamp))

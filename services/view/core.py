@@ -17,9 +17,6 @@ VIEWED = {"sensors/camera/image": "camera_hz", "sensors/camera/info": None,
           "planner/status": None, "goal": None, "estop": None, "stats/*": None,
           "sim/ground_truth": "state_hz"}
 
-CLIENT_TOPICS = ("/rca/goal", "/rca/estop")
-
-
 class Decimator:
     """At most ``hz`` messages a second per key, by sensor time."""
 
@@ -51,8 +48,8 @@ class Confirm:
     sent: m.EStop
 
 
-def client_message(topic: str, data: bytes, stamp: int) -> tuple[str, m.Message]:
-    """A message the app published, as the key and message it means (ValueError if not)."""
+def client_message(topic: str, data: bytes, stamp: int) -> m.Goal | m.EStop:
+    """A message the app published, as the goal or estop it means (ValueError if not)."""
     try:
         body = json.loads(data)
     except ValueError as exc:
@@ -62,16 +59,15 @@ def client_message(topic: str, data: bytes, stamp: int) -> tuple[str, m.Message]
     header = m.Header(stamp=stamp, frame_id="odom")
     try:
         if topic == "/rca/estop":
-            return "estop", m.EStop(header=header, engaged=bool(body.get("engaged", True)),
-                                    reason=str(body.get("reason", "from Foxglove")))
+            return m.EStop(header=header, engaged=bool(body.get("engaged", True)),
+                           reason=str(body.get("reason", "from Foxglove")))
         if topic == "/rca/goal":
             if "heading" in body:
-                return "goal", m.Goal(header=header, heading=float(body["heading"]))
+                return m.Goal(header=header, heading=float(body["heading"]))
             if body.get("cancel"):
-                return "goal", m.Goal(header=header)
-            return "goal", m.Goal(header=header, point=m.Point2D(x=float(body["x"]),
-                                                                 y=float(body["y"])),
-                                  tolerance=float(body.get("tolerance", 0.3)))
+                return m.Goal(header=header)
+            return m.Goal(header=header, point=m.Point2D(x=float(body["x"]), y=float(body["y"])),
+                          tolerance=float(body.get("tolerance", 0.3)))
     except (KeyError, TypeError) as exc:
         raise ValueError(f"{topic}: {exc!r} is missing or not a number") from None
     raise ValueError(f"{topic}: not a topic the app may publish on")
@@ -104,5 +100,5 @@ class ViewCore:
         with its :class:`Confirm`); ``ValueError`` says why not."""
         if not self.now:
             raise ValueError(f"{topic}: no sensor time seen yet, nothing to stamp it with")
-        _key, msg = client_message(topic, data, self.now)
+        msg = client_message(topic, data, self.now)
         return [msg, Confirm(msg)] if isinstance(msg, m.EStop) else [msg]
