@@ -151,6 +151,7 @@ class PlannerCore:
         self.estop_reason = "estop engaged"
         self.last_costmap: int | None = None
         self._next_cycle: int | None = None
+        self._last_out = 0                    # the newest stamp put on an output
         self._best: tuple[float, int | None] = (math.inf, None)
         self._progress_scale = 1.0
         self._stalled_until: int | None = None
@@ -437,7 +438,7 @@ class PlannerCore:
         odom_path = np.column_stack([*_to_odom((x, y, yaw), path[:, 0], path[:, 1]),
                                      np.zeros(len(path))])
         return [self._cmd(stamp, v, w),
-                m.Path(header=m.Header(stamp=stamp, frame_id="odom"), poses=odom_path,
+                m.Path(header=self._header(stamp, "odom"), poses=odom_path,
                        cost=float(mean_cost)),
                 self._status(stamp, "driving", "", distance, free)]
 
@@ -619,8 +620,16 @@ class PlannerCore:
 
     # --- messages -------------------------------------------------------------------------
 
+    def _header(self, stamp: int, frame_id: str) -> m.Header:
+        """An output's header: stamped with the time the plan was made, never before an
+        output already sent (a stop for a stale state carries the costmap's stamp, which
+        is ahead of the states the next cycles are made at), so a consumer may take the
+        planner's outputs in stamp order."""
+        self._last_out = max(self._last_out, stamp)
+        return m.Header(stamp=self._last_out, frame_id=frame_id)
+
     def _cmd(self, stamp: int, v: float, w: float) -> m.TwistStamped:
-        return m.TwistStamped(header=m.Header(stamp=stamp, frame_id="base_link"),
+        return m.TwistStamped(header=self._header(stamp, "base_link"),
                               twist=m.Twist(linear=m.Vector3(x=v), angular=m.Vector3(z=w)),
                               state_stamp=self.state.header.stamp if self.state else 0)
 
@@ -629,7 +638,7 @@ class PlannerCore:
                 and self.state is not None:
             distance = math.hypot(self.goal.point.x - self.state.position.x,
                                   self.goal.point.y - self.state.position.y)
-        return m.PlannerStatus(header=m.Header(stamp=stamp, frame_id="odom"), state=state,
+        return m.PlannerStatus(header=self._header(stamp, "odom"), state=state,
                                reason=reason, distance_to_goal=distance, free_paths=free,
                                costmap_stamp=self.last_costmap)
 

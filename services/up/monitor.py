@@ -83,11 +83,11 @@ class StackMonitor:
     def _stop_episode(self, st: m.PlannerStatus) -> None:
         """A stop lasts from its first ``stopped`` status to the next status that is not
         (or that stops for another reason).  A status stamped a little before the newest
-        one (by up to ``TIME_JUMP_NS``: the planner stamps a stop for a stale state with the
-        costmap that showed it, and its next cycles with the states) is out of order and
-        skipped.  One stamped further back (the sensor clock started over: the sim
-        restarted, a replay from the start) ends the stop where it was last seen: a duration
-        is never taken across two clocks, so it is never negative.  Stops before the chair
+        one (by up to ``TIME_JUMP_NS``: a recording of a planner from before its outputs'
+        stamps were kept in order) is out of order and skipped.  One stamped further back
+        (the sensor clock started over: the sim restarted, a replay from the start) ends the
+        stop where it was last seen: a duration is never taken across two clocks, so it is
+        never negative.  Stops before the chair
         first drove are the stack starting (``starting``), not ``stops``."""
         stamp = st.header.stamp
         if self._status_at is not None and 0 < self._status_at - stamp <= TIME_JUMP_NS:

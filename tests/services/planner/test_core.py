@@ -170,6 +170,14 @@ def test_stale_state_stops_it():
     late.header.stamp = w.t + 500_000_000          # a costmap 0.5 s after the last state
     out = core.on_costmap(late)
     assert out and out[-1].state == "stopped" and out[-1].reason == "state stale"
+    stop = out[-1].header.stamp
+    assert stop == late.header.stamp
+    before = len(w.statuses)
+    w.step(1)                                      # states of before the late costmap, then after
+    after = [s.header.stamp for s in w.statuses[before:]]
+    assert after and after == sorted(after) and after[0] >= stop, \
+        "an output stamped before the stop the planner already sent"
+    assert after[-1] > stop                        # the states' own stamps once past it
 
 
 def test_no_goal_and_estop_stop_it_and_it_resumes():
