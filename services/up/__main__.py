@@ -147,21 +147,33 @@ class StackRun:
         self.inbox: queue.Queue = queue.Queue()
 
     def start(self, bus) -> bool:
-        """The router, then every service but the sim; the sim once they are all alive."""
+        """The router, then every service but the sim; the sim once they are all alive.  The
+        stack is up once the sim is alive too."""
         for name in WATCH + tuple(f"stats/{n}" for n in self.services):
             bus.subscribe(name, lambda msg, name=name: self.inbox.put((name, msg)))
         first = [n for n in self.services if n != "sim"]
         self.sup.start(*first)
-        deadline = time.monotonic() + 60
-        while not set(first) <= set(bus.alive(0.5)):
-            self.sup.poll()
-            if time.monotonic() > deadline:
-                self.say(f"services not up after 60 s: {sorted(set(first) - set(bus.alive(0.5)))}")
-                return False
+        if not self._wait_alive(bus, first):
+            return False
         if "sim" in self.services:
             self.sup.start("sim")
+            if not self._wait_alive(bus, ["sim"]):
+                return False
         self.say("the stack is up" + (f"; recording into {self.args.record}"
                                       if self.args.record else ""))
+        return True
+
+    def _wait_alive(self, bus, names: list[str], timeout_s: float = 60.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not set(names) <= set(bus.alive(0.5)):
+            self.sup.poll()
+            if failed := [n for n in names if self.sup.children[n].gave_up]:
+                self.say(f"{', '.join(failed)} exited before coming up (its log says why)")
+                return False
+            if time.monotonic() > deadline:
+                self.say(f"services not up after {timeout_s:.0f} s: "
+                         f"{sorted(set(names) - set(bus.alive(0.5)))}")
+                return False
         return True
 
     def _on(self, name: str | None, msg, goal_pub) -> None:

@@ -118,7 +118,9 @@ class StackMonitor:
 
     def health(self, service: str, alive: set[str] | None = None) -> str:
         """``up``, ``DOWN`` (no token, or no stats), or ``DEGRADED (why)``: alive, but its main
-        output below half its rate, or its newest input stamp far behind the stack's."""
+        output below half its rate, or its newest input stamp far behind the stack's.  Its
+        rate is judged once it has seen sensor time (a stats stamp): a terrain service that
+        has had no image yet is waiting for the camera, not slow."""
         if not self.up(service, alive):
             return "DOWN"
         st = self.stats.get(service)
@@ -126,7 +128,7 @@ class StackMonitor:
             return "up"
         why = []
         key = MAIN_KEY.get(service)
-        if key is not None:
+        if key is not None and st.header.stamp:
             expected = topic(key).rate_hz or 0.0
             rate = self.rate(service) or 0.0
             if rate < SLOW * expected:
@@ -144,7 +146,8 @@ class StackMonitor:
             parts.append(f"{s} {self.health(s, alive)}" + (f" {r:.0f} Hz" if r else ""))
         ter = self.stats.get("terrain")
         lat = f" p99 {ter.latency_p99_ms:.0f} ms" if ter and ter.latency_p99_ms else ""
-        parts.append(f"terrain {self.backend}{lat}")
+        if self.costmaps:
+            parts.append(f"terrain {self.backend}{lat}")
         if self.comfort:
             w = self.comfort.window
             parts.append(f"PMI z {w.z:.2f} roll {w.roll:.2f} pitch {w.pitch:.2f}")

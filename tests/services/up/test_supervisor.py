@@ -89,6 +89,20 @@ def test_health_is_degraded_when_the_main_output_slows_or_inputs_stop_advancing(
     assert "planner DEGRADED (cmd_vel 0 Hz of 20)" in mon.line(alive)
 
 
+def test_a_service_that_has_seen_no_sensor_time_is_waiting_not_slow():
+    """At start the terrain service is alive before the first image: 0 Hz of costmaps is
+    no fault yet.  Once it has inputs, a main output below half its rate is.  No backend is
+    shown before the first costmap."""
+    mon = StackMonitor(services=("terrain",))
+    alive = {"terrain"}
+    mon.on(m.Stats(header=m.Header(stamp=0), service="terrain", interval_s=1.0,
+                   keys={"terrain/costmap": m.KeyStats(rate_hz=0.0)}))
+    assert mon.health("terrain", alive) == "up"
+    assert mon.line(alive) == "t    0.0 s | terrain up"
+    mon.on(_stats("terrain", 5_000_000_000, 0.0))
+    assert mon.health("terrain", alive) == "DEGRADED (terrain/costmap 0 Hz of 5)"
+
+
 def _status(stamp_s: float, state: str, reason: str = "") -> m.PlannerStatus:
     return m.PlannerStatus(header=m.Header(stamp=int(stamp_s * 1e9)), state=state, reason=reason)
 
