@@ -46,7 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="DIR", help="record the session into DIR")
     parser.add_argument("--no-sim", action="store_true",
                         help="no simulator: the vehicle's drivers publish the sensor keys")
-    parser.add_argument("--speed", type=float, default=1.0, help="sim real-time factor")
+    parser.add_argument("--speed", type=float, default=1.0, help="sim real-time factor, above 0")
     parser.add_argument("--seed", type=int, default=0, help="sim seed")
     parser.add_argument("--router", help=f"a router endpoint to use (a router listening there "
                         f"is used, else one is started there); without it one is started on "
@@ -312,6 +312,10 @@ def run(args: argparse.Namespace) -> int:
     from shared.config import ConfigError, load_config
 
     try:
+        if not args.no_sim and not args.speed > 0:
+            raise ValueError(f"--speed {args.speed:g}: the stack runs in real time, so the sim "
+                             "needs a real-time factor above 0 (unpaced, it outruns the "
+                             "stack); rca eval runs scenes as fast as they go, in lock-step")
         cfg = load_config(args.config)
         scene = None if args.no_sim else scenarios.load(args.scenario)
         if args.secure:     # every identity this run uses, before anything starts

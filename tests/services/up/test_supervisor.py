@@ -180,6 +180,15 @@ def test_stats_count_under_their_key_and_a_bad_stamp_cannot_move_the_clock():
     assert mon.health("planner", alive) == "up"
 
 
+def test_rca_up_refuses_an_unpaced_sim_before_starting(capsys):
+    """``--speed 0`` paces the sim not at all: it outran the real-time stack (costmaps and
+    states stale, a wheel on the gravel half the time), so it is refused, saying why."""
+    from services.cli import main
+    assert main(["up", "--speed", "0", "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "rca up: --speed 0: the stack runs in real time" in err and "rca eval" in err
+
+
 def test_rca_up_secure_checks_every_identity_it_will_start_before_starting(tmp_path, capsys):
     from services.cli import main
     from shared import security
