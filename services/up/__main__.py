@@ -272,7 +272,8 @@ class StackRun:
                 "exit_codes": self.codes}
 
     def print_summary(self, snapshot: str | None) -> None:
-        for line in self.monitor.summary(self.reached, self.t_goal):
+        speed = None if self.scene is None else self.args.speed
+        for line in self.monitor.summary(self.reached, self.t_goal, speed):
             print(f"  {line}")
         rec = self.recording
         if rec is not None and rec.path:

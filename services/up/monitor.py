@@ -158,7 +158,10 @@ class StackMonitor:
             parts.append(self.status.state)
         return " | ".join(parts)
 
-    def summary(self, reached: bool, t_goal: float | None) -> list[str]:
+    def summary(self, reached: bool, t_goal: float | None, sim_speed: float | None = None
+                ) -> list[str]:
+        """The run in a few lines.  ``sim_speed``: the sim's real-time factor, where a sim
+        ran; above 1, stops for stale data are most likely the stack falling behind it."""
         out = [f"goal {'reached' if reached else 'NOT reached'}"
                + (f" after {t_goal:.1f} s of sim time" if reached and t_goal else "")
                + ("; a curb was touched" if self.curb else ""),
@@ -175,4 +178,8 @@ class StackMonitor:
                     by.setdefault(reason or "?", []).append(seconds)
                 out.append(f"{label}: " + "; ".join(f"{r} {len(d)}x {sum(d):.2f} s"
                                                     for r, d in by.items()))
+        late = sum(r in ("state stale", "costmap stale") for r, _, _ in self.stops)
+        if late and sim_speed is not None and sim_speed > 1:
+            out.append(f"{late} stops for stale data at --speed {sim_speed:g}: the stack most "
+                       "likely fell behind the sim; a lower --speed keeps it in step")
         return out

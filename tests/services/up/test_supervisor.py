@@ -121,6 +121,10 @@ def test_a_stop_lasts_as_its_stamps_say_and_never_across_a_clock_that_started_ov
     assert [(r, round(d, 2)) for r, _, d in mon.stops] == [
         ("state stale", 0.5), ("state stale", 0.8), ("costmap stale", 0.25)]
     assert "stops: state stale 2x 1.30 s; costmap stale 1x 0.25 s" in mon.summary(True, 3.0)
+    hint = "3 stops for stale data at --speed 2: the stack most likely fell behind the sim"
+    assert any(line.startswith(hint) for line in mon.summary(True, 3.0, sim_speed=2.0))
+    for speed in (1.0, None):                      # real time, or no sim: no guess at why
+        assert not any("fell behind" in line for line in mon.summary(True, 3.0, speed))
 
 
 def test_waits_before_the_first_drive_are_the_stack_starting_not_stops():
