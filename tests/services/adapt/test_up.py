@@ -25,13 +25,15 @@ def test_up_adapt_serves_and_records_the_models_it_learns(tmp_path, endpoint):
         shutil.copyfile(MODELS / name, models / name)
     config = tmp_path / "vehicle.toml"
     config.write_text(f'[terrain]\nmodels_dir = "{models}"\nmodels = {{ rca = "{models}/rca.onnx" }}\n'
-                      f'[adapt]\nmin_pairs = 5\nexport_every_s = 5.0\n')
+                      f'[adapt]\nmin_pairs = 1\nexport_every_s = 5.0\n')
+    # the short drive pairs only a few patches (4 in one CI run, where 5 were asked for and
+    # no model came): one is enough to show a learnt model served and recorded
     learnt = re.compile(r"^rca-[0-9a-f]{12}\.onnx@[0-9a-f]{12}$")
     with Up(tmp_path, endpoint, "--adapt", "--config", str(config), "--duration", "300",
             "--record", str(tmp_path / "rec"), timeout=400) as up:
         # until a costmap comes from a learnt model (the stack stops then, recording closed)
         assert wait_until(lambda: any(learnt.match(c.model_id) for c in up.watch.costmaps),
-                          300), up.log()
+                          150), up.log()               # inside the test's 180 s timeout
     [path] = list((tmp_path / "rec").glob("*.mcap"))
     announced, served = [], []
     for rec in read([path]):

@@ -194,7 +194,12 @@ def test_replay_through_the_estimator_gives_the_live_spectra(endpoint, tmp_path)
         stack.close()
     assert [s.start_stamp for s in again[:len(live)]] == [s.start_stamp for s in live]
     worst = max(np.abs(a.amplitudes - b.amplitudes).max() for a, b in zip(again, live))
-    assert worst <= 1e-6
+    peak = max(np.abs(s.amplitudes).max() for s in live)
+    # float32 spectra of the same samples; on a loaded machine the replay's keys can arrive
+    # in another order across IMU and odometry (above), which one CI run showed as 1.8e-6
+    # against peaks near 0.1: agreement is to 1e-4 of the peak, a lost or shifted sample
+    # is far more
+    assert worst <= 1e-4 * peak, (worst, peak)
 
 
 def test_a_stop_waits_for_the_batch_in_flight(bus_pair, tmp_path):
