@@ -258,8 +258,9 @@ class PlannerCore:
         self.route_memory.add_costs(wx, wy, values, cm.header.stamp)
         self.last_costmap = cm.header.stamp
         if self.state is not None and cm.header.stamp - self.state.header.stamp > \
-                self.s.state_timeout * 1e9:
-            return self._stop(cm.header.stamp, "state stale")
+                self.s.state_timeout * 1e9:   # under an engaged estop, that is the reason
+            return self._stop(cm.header.stamp, self.estop_reason if self.estop.engaged
+                              else "state stale")
         return []
 
     def on_points(self, pc: m.PointCloud) -> None:

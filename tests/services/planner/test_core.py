@@ -178,6 +178,10 @@ def test_stale_state_stops_it():
     assert after and after == sorted(after) and after[0] >= stop, \
         "an output stamped before the stop the planner already sent"
     assert after[-1] > stop                        # the states' own stamps once past it
+    core.on_estop(m.EStop(header=m.Header(stamp=w.t), engaged=True, reason="test"))
+    later = w.costmap()
+    later.header.stamp = w.t + 500_000_000
+    assert core.on_costmap(later)[-1].reason == "estop engaged"   # the estop's, as the cycles
 
 
 def test_no_goal_and_estop_stop_it_and_it_resumes():
