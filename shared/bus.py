@@ -97,12 +97,15 @@ class Bus:
     ``identity`` is the certificate a secure bus connects with (default: ``service``).
     A service (``stats=True``) declares ``health/<service>``, publishes its stats and
     gates each input on that key's sensor clock; a tool (``stats=False``: a monitor, ``rca
-    echo``) does none of these and sees every message as it comes.
+    echo``) does none of these and sees every message as it comes.  ``announce=False``
+    leaves ``health/<service>`` to :meth:`announce`, for a service that is up only once its
+    node has subscribed (``run_service``): what waits for it then misses none of its input.
     """
 
     def __init__(self, cfg: VehicleConfig, service: str, *, mode: str | None = None,
                  stats: bool = True, wait_s: float | None = 10.0,
-                 stop: threading.Event | None = None, identity: str | None = None):
+                 stop: threading.Event | None = None, identity: str | None = None,
+                 announce: bool = True):
         self.cfg, self.service = cfg, service
         self.keys = Keys(cfg.vehicle_id)
         self.stats = StatsBook(service)
@@ -123,15 +126,26 @@ class Bus:
             raise ConnectionError(f"cannot join the secure bus: {exc}") from None
         self.session = open_session(conf, cfg.zenoh.connect, wait_s, stop)
         self._dispatcher = Dispatcher(f"rca-{service}-dispatch", self.stats.drop)
-        self._token = None
+        self._token: Any = None
         self._stop_stats = threading.Event()
         self._stats_thread = None
         if stats:
-            self._token = self.session.liveliness().declare_token(self.keys.health(service))
+            if announce:
+                self.announce()
             self._stats_pub = self.publisher(f"stats/{service}")
             self._stats_thread = threading.Thread(target=self._stats_loop, daemon=True,
                                                   name=f"rca-{service}-stats")
             self._stats_thread.start()
+
+    def announce(self) -> None:
+        """Declare ``health/<service>``: this service is up (once; a tool declares none)."""
+        if self._gate and self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.health(self.service))
+
+    @property
+    def workers(self) -> list[threading.Thread]:
+        """The threads that run this bus's handlers (a service's core runs on them)."""
+        return [d.thread for d in [self._dispatcher, *self._extra_dispatchers]]
 
     # --- publishing -----------------------------------------------------------------------
 

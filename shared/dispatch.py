@@ -52,8 +52,8 @@ class Dispatcher:
         self._queue: deque[list] = deque()
         self._inboxes: list[Inbox] = []
         self._stopping = False
-        self._thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
-        self._thread.start()
+        self.thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
+        self.thread.start()
 
     def add(self, inbox: Inbox) -> Inbox:
         with self._cond:
@@ -116,5 +116,5 @@ class Dispatcher:
         with self._cond:
             self._stopping = True
             self._cond.notify()
-        if threading.current_thread() is not self._thread:
-            self._thread.join(timeout=2.0)
+        if threading.current_thread() is not self.thread:
+            self.thread.join(timeout=2.0)

@@ -109,7 +109,9 @@ def stop_on_signal(stop: threading.Event, service: str) -> Callable[[int, Any], 
 def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | None],
                 args: argparse.Namespace, *, mode: str | None = None,
                 default_listen: list[str] | None = None) -> int:
-    """Open the bus, build the node, serve until SIGINT/SIGTERM, close everything."""
+    """Open the bus, build the node, serve until SIGINT/SIGTERM, close everything.  The
+    service is announced up (``health/<service>``) once its node is built and subscribed,
+    so what waits for it (``rca up`` before it starts the sim) misses none of its input."""
     setup_logging(args.log_level)
     try:
         cfg = config_from_args(args)
@@ -125,12 +127,13 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
     previous = {s: signal.signal(s, stop_on_signal(stop, service))
                 for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Bus(cfg, service, mode=mode, wait_s=None, stop=stop) as bus:
+        with Bus(cfg, service, mode=mode, wait_s=None, stop=stop, announce=False) as bus:
             try:
                 node = make_node(bus, cfg)
             except ValueError as exc:    # a bad config section or model (ConfigError too)
                 log.error("refusing to start %s: %s", service, exc)
                 return 2
+            bus.announce()
             log.info("%s up: vehicle %s, %s %s", service, cfg.vehicle_id, mode or cfg.zenoh.mode,
                      cfg.zenoh.listen or cfg.zenoh.connect)
             try:

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from shared import messages as m
@@ -36,8 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
         s = cfg.section("adapt", AdaptSettings)
         torch.set_num_threads(s.threads)          # one core
-        os.nice(s.nice)                           # after the services that drive
-        return AdaptNode(bus, AdaptCore.from_config(cfg))
+        return AdaptNode(bus, AdaptCore.from_config(cfg))   # learning at [adapt] nice
 
     return run_service("adapt", make, args)
 

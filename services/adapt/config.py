@@ -30,5 +30,6 @@ class AdaptSettings(Section):
         "new patches kept (the oldest go first); the replay memory is the model's own bank"))
     threads: int = Field(default=1, ge=1, le=4, description="torch and onnxruntime threads")
     nice: int = Field(default=10, ge=0, le=19, description=(
-        "the process's niceness: learning yields the CPU to the services that drive"))
+        "the niceness of the threads that learn (its bus's handlers): learning yields the "
+        "CPU to the services that drive"))
     seed: int = 0

@@ -5,10 +5,15 @@ dispatcher or a Zenoh callback), to ``terrain/backend``: the terrain service loa
 test-runs and warms it while the old one serves, or refuses it and keeps the old one.
 A model is handed over only while the terrain service serves the learner's backend: an
 operator who chose another keeps it.  The answer goes back to the core (``on_swapped``).
+
+The threads its core runs on (the bus's handlers) run at ``[adapt] nice``, so learning
+yields the CPU to the services that drive.  Linux's niceness is per thread: an
+``os.nice`` in the process would reach only the threads started after it, not the bus's.
 """
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 
@@ -24,6 +29,11 @@ class AdaptNode(CoreNode):
         self._swaps: queue.Queue[str | None] = queue.Queue()
         super().__init__(bus, core)
         self.core: AdaptCore = core
+        for thread in bus.workers:          # never below the niceness they have
+            tid = thread.native_id
+            assert tid is not None              # started with the bus
+            os.setpriority(os.PRIO_PROCESS, tid, max(core.s.nice, os.getpriority(
+                os.PRIO_PROCESS, tid)))
         self._swapper = threading.Thread(target=self._swap_loop, daemon=True,
                                          name="rca-adapt-swap")
         self._swapper.start()

@@ -24,6 +24,14 @@ from tests.stack import stack_pids
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 
 
+@pytest.fixture(autouse=True)
+def _estop_released_after(stack):
+    """The tests share one stack: one that fails with the estop engaged must not leave it
+    engaged for the rest (each would fail as "the chair does not drive")."""
+    yield
+    stack[1].estop(False)      # stamped now: honoured by the base and the planner
+
+
 def _raw(eyes, name: str):
     return eyes.bus.session.declare_publisher(eyes.bus.keys[name],
                                               congestion_control=zenoh.CongestionControl.DROP)

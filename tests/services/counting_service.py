@@ -1,4 +1,5 @@
-"""A minimal service for the runner tests: answers each IMU sample with a status message."""
+"""A minimal service for the runner tests: answers each IMU sample with a status message.
+``--hold FIFO``: its node is built only once the test writes to the FIFO (a slow start)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,13 @@ from shared.service import add_bus_arguments, run_service
 
 
 class CountingNode:
+    hold: str | None = None
+
     def __init__(self, bus, cfg):
+        if self.hold:
+            print("building the node", file=sys.stderr, flush=True)
+            with open(self.hold) as fifo:       # blocks until the test opens it to write
+                fifo.read()
         self.count = 0
         self.status = bus.publisher("planner/status")
         bus.subscribe("sensors/imu", self.on_imu)
@@ -27,4 +34,7 @@ class CountingNode:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser()
     add_bus_arguments(parser)
-    sys.exit(run_service("counting", CountingNode, parser.parse_args()))
+    parser.add_argument("--hold")
+    args = parser.parse_args()
+    CountingNode.hold = args.hold
+    sys.exit(run_service("counting", CountingNode, args))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -24,8 +25,8 @@ def router(endpoint: str) -> subprocess.Popen:
     return start("-m", "services.cli", "router", "--listen", endpoint)
 
 
-def service(endpoint: str) -> subprocess.Popen:
-    return start("-m", "tests.services.counting_service", "--connect", endpoint)
+def service(endpoint: str, *extra: str) -> subprocess.Popen:
+    return start("-m", "tests.services.counting_service", "--connect", endpoint, *extra)
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> tuple[int, str]:
@@ -68,6 +69,28 @@ def test_router_and_service_exit_cleanly(endpoint, sig):
         for p in (s, r):
             if p.poll() is None:
                 p.kill()
+
+
+def test_a_service_is_up_only_once_its_node_is_built(tmp_path, endpoint):
+    """``rca up`` starts the sim once every service is up: one announced before its node had
+    subscribed (the learner, importing torch for tens of seconds on a loaded machine)
+    missed the drive it was there to learn from."""
+    hold = tmp_path / "hold"
+    os.mkfifo(hold)
+    r = router(endpoint)
+    s = service(endpoint, "--hold", str(hold))
+    try:
+        with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
+            read_until(s.stderr, "building the node")          # its bus is open
+            assert wait_until(lambda: "router" in bus.alive(0.5), 15)
+            assert "counting" not in bus.alive(1.0)
+            with open(hold, "w") as fifo:
+                fifo.write("go")
+            assert wait_until(lambda: "counting" in bus.alive(0.5), 15)
+        rc, err = stop(s)
+        assert rc == 0 and clean(err), err
+    finally:
+        stop(r)
 
 
 def test_service_waits_for_a_late_router_and_exits_cleanly_while_waiting(endpoint):

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+
 from services.adapt.config import AdaptSettings
 from services.adapt.core import AdaptCore
 from services.adapt.node import AdaptNode
@@ -47,3 +49,27 @@ def test_reset_hands_the_shipped_model_to_the_terrain_service_over_the_bus(bus_p
     finally:
         node.close()
         terrain_node.close()
+
+
+def test_the_learner_runs_at_its_niceness(bus_pair, models):
+    """Its core runs on the bus's threads, started before the node: an ``os.nice`` in the
+    process (Linux: per thread) left the learning at the drivers' priority."""
+    server, client = bus_pair
+    adapt = AdaptCore(AdaptSettings(), models, CAM)
+    seen = []
+    answer = adapt.on_control
+
+    def on_control(req: m.AdaptRequest) -> m.AdaptReply:
+        seen.append(os.getpriority(os.PRIO_PROCESS, 0))     # this thread's
+        return answer(req)
+
+    adapt.on_control = on_control                           # type: ignore[method-assign]
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    node = AdaptNode(client, adapt)
+    try:
+        server.request("adapt/control", m.AdaptRequest(header=m.Header(stamp=0), op="status"),
+                       timeout=10.0, wait_for_service=True)
+        assert seen == [max(AdaptSettings().nice, before)]
+        assert os.getpriority(os.PRIO_PROCESS, 0) == before   # the caller's is its own
+    finally:
+        node.close()
