@@ -178,6 +178,14 @@ class StackMonitor:
                     by.setdefault(reason or "?", []).append(seconds)
                 out.append(f"{label}: " + "; ".join(f"{r} {len(d)}x {sum(d):.2f} s"
                                                     for r, d in by.items()))
+        if (learner := self.stats.get("adapt")) is not None and learner.counters:
+            c = learner.counters
+            pairs, models = c.get("pairs", 0), c.get("exports", 0)
+            out.append(f"learnt on the vehicle: {pairs} patch{'es' * (pairs != 1)}, "
+                       f"{models} model{'s' * (models != 1)}"
+                       + ("" if c.get("exports") else " (the first comes once [adapt] "
+                          "min_pairs patches are learnt and export_every_s has passed; a "
+                          "patch is learnt 15 s after it was seen, once the wheels felt it)"))
         late = sum(r in ("state stale", "costmap stale") for r, _, _ in self.stops)
         if late and sim_speed is not None and sim_speed > 1:
             out.append(f"{late} stops for stale data at --speed {sim_speed:g}: the stack most "

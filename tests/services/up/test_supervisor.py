@@ -199,3 +199,17 @@ def test_rca_up_secure_checks_every_identity_it_will_start_before_starting(tmp_p
     security.init_certs(tmp_path / "vehicle")                   # no sim certificate
     assert main(["up", "--secure", str(tmp_path / "vehicle"), "--duration", "1"]) == 2
     assert "no certificate and key of 'sim'" in capsys.readouterr().err
+
+
+def test_the_summary_says_what_the_learner_learnt():
+    """``rca up --adapt``: a short drive may pair too few patches for a model; the summary
+    says how many it learnt and why no model came (nothing said so before)."""
+    mon = StackMonitor()
+    mon.on(m.Stats(header=m.Header(stamp=12_000_000_000), service="adapt", interval_s=1.0, keys={},
+                   counters={"pairs": 4, "steps": 80, "exports": 0}))
+    [line] = [s for s in mon.summary(True, 11.0) if s.startswith("learnt on the vehicle")]
+    assert line.startswith("learnt on the vehicle: 4 patches, 0 models (the first comes once")
+    mon.on(m.Stats(header=m.Header(stamp=20_000_000_000), service="adapt", interval_s=1.0, keys={},
+                   counters={"pairs": 9, "steps": 200, "exports": 2}))
+    assert "learnt on the vehicle: 9 patches, 2 models" in mon.summary(True, 11.0)
+    assert not any(s.startswith("learnt") for s in StackMonitor().summary(True, 11.0))
