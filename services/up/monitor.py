@@ -183,7 +183,7 @@ class StackMonitor:
             pairs, models = c.get("pairs", 0), c.get("exports", 0)
             out.append(f"learnt on the vehicle: {pairs} patch{'es' * (pairs != 1)}, "
                        f"{models} model{'s' * (models != 1)}"
-                       + ("" if c.get("exports") else " (the first comes once [adapt] "
+                       + ("" if models else " (the first comes once [adapt] "
                           "min_pairs patches are learnt and export_every_s has passed; a "
                           "patch is learnt 15 s after it was seen, once the wheels felt it)"))
         late = sum(r in ("state stale", "costmap stale") for r, _, _ in self.stops)
