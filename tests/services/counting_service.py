@@ -11,12 +11,10 @@ from shared.service import add_bus_arguments, run_service
 
 
 class CountingNode:
-    hold: str | None = None
-
-    def __init__(self, bus, cfg):
-        if self.hold:
+    def __init__(self, bus, cfg, hold: str | None = None):
+        if hold:
             print("building the node", file=sys.stderr, flush=True)
-            with open(self.hold) as fifo:       # blocks until the test opens it to write
+            with open(hold) as fifo:       # blocks until the test opens it to write
                 fifo.read()
         self.count = 0
         self.status = bus.publisher("planner/status")
@@ -36,5 +34,4 @@ if __name__ == "__main__":
     add_bus_arguments(parser)
     parser.add_argument("--hold")
     args = parser.parse_args()
-    CountingNode.hold = args.hold
-    sys.exit(run_service("counting", CountingNode, args))
+    sys.exit(run_service("counting", lambda bus, cfg: CountingNode(bus, cfg, args.hold), args))
