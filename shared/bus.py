@@ -258,9 +258,11 @@ class Bus:
             name, handler, msg), prepare), self._urgent() if urgent else self._dispatcher)
 
     def subscribe_raw(self, pattern: str, handler: Callable[[str, bytes], None], *,
-                      keep: int | None = None) -> None:
+                      keep: int | None = None, bulk: bool = False) -> None:
         """Call ``handler(key, payload)`` with the exact bytes of every sample on a key
-        expression (e.g. ``bus.keys.all``), without decoding."""
+        expression (e.g. ``bus.keys.all``), without decoding; ``bulk``: samples up to
+        ``[limits] max_bulk_bytes`` on keys outside the table (a ROS image), else the key's
+        own limit."""
 
         def process(sample) -> None:
             payload = sample.payload.to_bytes()
@@ -268,7 +270,8 @@ class Bus:
             self.stats.count(pattern, msgs_in=1, bytes_in=len(payload))
             self._call(pattern, handler, key, payload)
 
-        self._declare_subscriber(pattern, self._inbox(pattern, keep, process), self._dispatcher)
+        self._declare_subscriber(pattern, self._inbox(pattern, keep, process), self._dispatcher,
+                                 self.cfg.limits.max_bulk_bytes if bulk else None)
 
     def _inbox(self, name: str, keep, process, prepare=None) -> Inbox:
         """A keep=N inbox holds many more waiting samples than it will process (only the
@@ -288,10 +291,11 @@ class Bus:
         lim = self.cfg.limits
         return lim.max_bulk_bytes if bulk else lim.max_message_bytes
 
-    def _declare_subscriber(self, key: str, inbox: Inbox, dispatcher: Dispatcher) -> None:
+    def _declare_subscriber(self, key: str, inbox: Inbox, dispatcher: Dispatcher,
+                            limit: int | None = None) -> None:
         dispatcher.add(inbox)
         put = dispatcher.put
-        fixed = None if "*" in key else self.size_limit(key)
+        fixed = limit if limit is not None else None if "*" in key else self.size_limit(key)
 
         def on_sample(sample) -> None:     # the Zenoh callback: size check, queue, return
             size = len(sample.payload)

@@ -16,8 +16,9 @@ from shared.manifest import services
 
 VEHICLE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
 
-#: who is on the bus besides the services: the vehicle's sensor and base drivers, the user
-#: (goals, estop), the operator (backend, recorder, status)
+#: who is on the bus besides the services: the vehicle's own sensor drivers (or ``rca
+#: drivers``, their ROS 2 bridge), the user (goals, estop), the operator (backend, recorder,
+#: status)
 PEOPLE_AND_DRIVERS = ("drivers", "user", "operator")
 #: who may be on the bus: one certificate per identity (``rca certs init``), each service's
 #: from its manifest
@@ -99,7 +100,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("estop", m.EStop, "pub", None,
           doc="emergency stop",
           sensor_time=False, priority="real_time", writers=("user",)),
-    Topic("cmd_vel", m.TwistStamped, "pub", 20, tools=('base driver',),
+    Topic("cmd_vel", m.TwistStamped, "pub", 20,
           doc="velocity command",
           priority="real_time", writers=("planner",)),
     Topic("planner/path", m.Path, "pub", 20, doc="chosen path",
@@ -109,7 +110,7 @@ TOPICS: tuple[Topic, ...] = (
           writers=("planner",)),
     Topic("base/estop", m.EStop, "query", None, tools=('rca estop',),
           request=m.EStopQuery, doc="the base's latched estop: engaged until the user releases it",
-          writers=SENSORS, askers=("planner", "user", "operator")),
+          writers=("sim", "base"), askers=("planner", "user", "operator")),
     Topic("recorder/control", m.RecorderReply, "query", None, tools=('rca record',),
           request=m.RecorderRequest, doc="start, stop, status",
           writers=("recorder",), askers=("operator",)),

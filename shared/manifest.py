@@ -34,6 +34,9 @@ class ServiceSpec:
     reads: tuple[str, ...] = ()   # keys a service without a core subscribes to
     section: tuple[str, str] | None = None   # its config table: (name, "module:Model")
     main_output: str | None = None   # the key whose rate says it works (rca up, status)
+    #: the key that says so when it does not publish ``main_output`` at all (the sim as a
+    #: ROS 2 robot: its sensors are on ROS, its ground truth on our keys)
+    other_output: str | None = None
     watched: bool = False         # rca status lists it even while it is down
     order: int = 50               # rca up starts lower first and stops in reverse
     #: ``rca up``'s arguments after ``rca <command>`` (before the bus flags), or None

@@ -312,8 +312,12 @@ def router_tls(directory: str | Path, check: bool = True) -> dict[str, Any]:
 
 
 #: the identity of ``rca ros2`` and of the ROS 2 peers it serves (an rviz machine's zenoh
-#: router connects with it): the only one with rules on a ROS domain's keys
+#: router connects with it)
 ROS2_IDENTITY = "ros2"
+#: the identities with rules on a ROS domain's keys: the bridge out, the vehicle boundary
+#: (``rca drivers`` reads the robot's sensors, ``rca base`` commands its base controller; a
+#: ROS 2 robot's own zenoh router connects as ``drivers``) and the simulator as a ROS 2 robot
+ROS2_IDENTITIES = (ROS2_IDENTITY, "drivers", "base", SIM_IDENTITY)
 
 
 def ros_domain() -> int:
@@ -331,9 +335,9 @@ def acl(vehicles: list[str], ros_domain: int = 0,
     refused, as zenoh allows a put only where its key is included in a rule's.  Each
     identity reads and is delivered its own vehicle's keys only; the router, every one.
     ROS 2's keys (rmw_zenoh: ``<domain>/<topic>/<type>/<hash>`` and the graph's
-    ``@ros2_lv/<domain>/...`` tokens) belong to the ``ros2`` identity alone: it may put,
+    ``@ros2_lv/<domain>/...`` tokens) belong to :data:`ROS2_IDENTITIES` alone: they may put,
     subscribe, declare tokens there and be delivered them; nobody else has a rule there, so
-    only it sees ``/rca/costmap`` and only it can put ``/goal_pose``.  ``names``: the common
+    no service but the boundary's sees ``/rca/costmap`` or can put ``/goal_pose``.  ``names``: the common
     names each vehicle's identities are admitted by (default each one's first, as issued;
     a revoked identity has none, so it may do nothing)."""
     rules: list[dict[str, Any]] = []
@@ -379,7 +383,7 @@ def acl(vehicles: list[str], ros_domain: int = 0,
                         ("answer", "ingress", ["declare_queryable", "reply"], answers),
                         ("answer", "egress", ["query"], answers),
                         ("ask", "ingress", ["query"], asks)) if names]
-            if identity == ROS2_IDENTITY:
+            if identity in ROS2_IDENTITIES:
                 mine += ros_rules
             cns = [common_name(identity, vehicle)] if names is None else \
                 names.get(vehicle, {}).get(identity, [])

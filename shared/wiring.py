@@ -98,10 +98,11 @@ class Core(Protocol):
 
 
 def messages_of(result: Any) -> Sequence[m.Message]:
-    """A handler's result as a sequence: ``None``, one message, or an iterable of them."""
+    """A handler's result as a sequence: ``None``, one message (or one object for the node's
+    ``emit``), or an iterable of them."""
     if result is None:
         return ()
-    if isinstance(result, m.Message):
+    if isinstance(result, m.Message) or not isinstance(result, Iterable):
         return (result,)
     return tuple(result)
 

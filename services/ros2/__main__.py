@@ -1,9 +1,10 @@
 """``rca ros2 [--domain 0] [--node rca]``: the stack on ROS 2's wire (rmw_zenoh), no ROS needed.
 
 ROS 2 on rmw_zenoh (Jazzy and later) sees a node ``/rca`` publishing ``/rca/costmap``
-(``nav_msgs/msg/OccupancyGrid`` in base_link, cost 0-100, unknown -1), ``/odom``,
-``/imu``, ``/rca/comfort`` (``std_msgs/msg/Float32MultiArray``: the window PMI z, roll,
-pitch, yaw), ``/camera/image/compressed`` and ``/cmd_vel`` (what the planner commands),
+(``nav_msgs/msg/OccupancyGrid`` in base_link, cost 0-100, unknown -1), ``/rca/odom``,
+``/rca/imu``, ``/rca/comfort`` (``std_msgs/msg/Float32MultiArray``: the window PMI z, roll,
+pitch, yaw), ``/rca/camera/image/compressed`` and ``/rca/cmd_vel`` (what the planner
+commands; under ``/rca/``, never the robot's own topics, which ``rca drivers`` reads),
 and subscribing to ``/goal_pose`` (rviz's 2D Goal Pose, odom frame) which becomes our
 ``goal``.  Point your ROS machine's zenoh router at the chair's router (``connect``
 in its config) and ``ros2 topic list`` shows them.  The wire format is rmw_zenoh's

@@ -220,16 +220,17 @@ def deserialize(data: bytes, rostype: str):
     return typestore().deserialize_cdr(data, rostype)
 
 
-#: (our key, ROS topic, ROS type, converter); a converter's None publishes nothing
+#: (our key, ROS topic, ROS type, converter); a converter's None publishes nothing.  Under
+#: ``/rca/``: never the robot's own ``/odom``, ``/imu`` or ``/cmd_vel`` (``rca base`` commands that)
 PUBLISHED = (
     ("terrain/costmap", "/rca/costmap", "nav_msgs/msg/OccupancyGrid", occupancy_grid),
     ("terrain/costmap", "/rca/confidence", "nav_msgs/msg/OccupancyGrid", confidence_grid),
-    ("odom", "/odom", "nav_msgs/msg/Odometry", odometry),
-    ("sensors/imu", "/imu", "sensor_msgs/msg/Imu", imu),
+    ("odom", "/rca/odom", "nav_msgs/msg/Odometry", odometry),
+    ("sensors/imu", "/rca/imu", "sensor_msgs/msg/Imu", imu),
     ("comfort", "/rca/comfort", "std_msgs/msg/Float32MultiArray", comfort),
-    ("sensors/camera/image", "/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
+    ("sensors/camera/image", "/rca/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
      compressed_image),
-    ("cmd_vel", "/cmd_vel", "geometry_msgs/msg/Twist", lambda c: twist(c.twist)),
+    ("cmd_vel", "/rca/cmd_vel", "geometry_msgs/msg/Twist", lambda c: twist(c.twist)),
 )
 #: ROS topic -> (ROS type, our key)
 SUBSCRIBED = {"/goal_pose": ("geometry_msgs/msg/PoseStamped", "goal")}

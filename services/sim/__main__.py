@@ -1,6 +1,7 @@
 """``rca sim``: the simulated wheelchair, publishing camera, IMU, odometry and points.
 
     rca sim --scenario scene1_curb_ramp [--speed 2] [--seed 1] [--jpeg 90]
+    rca sim --scenario scene5_gravel --ros2   # as a ROS 2 robot: rca up --vehicle drives it
     rca sim --scenario collect --snapshot out/      # PNGs of a camera frame and the map
     rca sim --scenario collect --record sessions/collect.mcap --jpeg 90   # offline, no bus
     rca sim --calibrate [--out DIR]           # how each class of ground feels (no bus)
@@ -9,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from shared.service import add_bus_arguments, run_service
@@ -29,6 +31,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="FILE",
                         help="drive the scenario's route in lock-step with the estimator and "
                              "write every key to this MCAP file, as fast as possible (no bus)")
+    parser.add_argument("--ros2", action="store_true",
+                        help="the sim as a ROS 2 robot: its sensors on the robot's ROS topics "
+                             "([ros2.topics]), driven by TwistStamped on [ros2] cmd_vel, only "
+                             "its ground truth and clock on the stack's keys")
+    parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
+                        help="--ros2: ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
     parser.add_argument("--calibrate", action="store_true",
                         help="drive each class of ground on a straight strip at 0.5 and 1 m/s "
                              "and print how it feels (ISO 2631-1 Wk RMS, rates, frequency)")
@@ -98,8 +106,17 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     from services.sim.node import SimNode
-    return run_service("sim", lambda bus, _cfg: SimNode(bus, make_core(), args.speed,
-                                                        args.duration), args)
+
+    def make(bus, _cfg):
+        core = make_core()
+        robot = None
+        if args.ros2:
+            from services.ros2.config import Ros2Settings
+            from services.sim.ros2 import SimRobot
+            robot = SimRobot(core.camera.base_from_camera, cfg.section("ros2", Ros2Settings))
+        return SimNode(bus, core, args.speed, args.duration, robot, args.domain)
+
+    return run_service("sim", make, args)
 
 
 if __name__ == "__main__":

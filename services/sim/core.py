@@ -52,7 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.config import BaseSettings
+from services.base.config import BaseSettings
+from services.base.core import BaseCore
 from services.sim.render import Renderer, pose_matrix
 from services.sim.scenario import Scenario
 from services.sim.world import World
@@ -60,7 +61,7 @@ from shared import geometry
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import VehicleConfig
-from shared.estop import EStopLatch
+from shared.estop import EStopLatch  # noqa: F401 (the type of SimCore.estop)
 from shared.wiring import Input
 
 G = 9.80665
@@ -196,55 +197,31 @@ class SimCore:
         self.vz = self.vroll = self.vpitch = 0.0
         self.az = self.a_pitch = 0.0
         self._road = contact
-        self._cmd = (0.0, 0.0)
-        self._cmd_time: int | None = None
-        self.estop = EStopLatch(cfg.limits.estop_release_window)
+        self.rules = BaseCore(self.base, cfg.limits.estop_release_window)
         self._route = list(scenario.route) * scenario.route_loops
         self._route_i = 0
         self.blocked = False
-        self.counters = {"cmd_refused": 0, "cmd_stale": 0, "cmd_clipped": 0, "cmd_in_estop": 0,
-                         "cmd_timeouts": 0, "curb_contacts": 0, "estop_releases_refused": 0}
+        self.counters = self.rules.counters         # the base's, and the sim's own
+        self.counters["curb_contacts"] = 0
         self.trajectory: list[tuple[float, float]] = [(x, y)]
 
     # --- commands -------------------------------------------------------------------------
 
     def command(self, msg: m.TwistStamped) -> None:
-        """Take a velocity command within the base's limits; refuse (and count) a non-finite
-        or stale one, and every one while the estop is engaged."""
-        v, w = msg.twist.linear.x, msg.twist.angular.z
-        b = self.base
-        if self.estop.engaged:
-            self.counters["cmd_in_estop"] += 1
-            return
-        if not (math.isfinite(v) and math.isfinite(w)):
-            self.counters["cmd_refused"] += 1
-            self._cmd = (0.0, 0.0)
-            return
-        if self.t_ns - (msg.state_stamp or msg.header.stamp) > b.max_command_age * 1e9:
-            self.counters["cmd_stale"] += 1       # the chain upstream is late: brake now
-            self._cmd, self._cmd_time = (0.0, 0.0), None
-            return
-        if abs(v) > b.max_speed or abs(w) > b.max_yaw_rate:
-            self.counters["cmd_clipped"] += 1
-            v = max(-b.max_speed, min(b.max_speed, v))
-            w = max(-b.max_yaw_rate, min(b.max_yaw_rate, w))
-        self._cmd = (v, w)
-        self._cmd_time = self.t_ns
+        """A velocity command, through the base's rules (``services/base/core.py``)."""
+        self.rules.command(msg)
 
     def on_estop(self, msg: m.EStop) -> None:
-        """Latch the estop: engaged, the base brakes and ignores commands until released
-        by a fresh release, newer than the engage (``shared/estop.py``)."""
-        was = self.estop.engaged
-        if not self.estop.on(msg, self.t_ns):
-            self.counters["estop_releases_refused"] += 1
-        elif self.estop.engaged != was:
-            self._cmd = (0.0, 0.0)
-            self._cmd_time = None
+        """The estop, latched by the base's rules."""
+        self.rules.on_estop(msg)
 
-    def estop_state(self, _request: m.EStopQuery) -> m.EStop:
-        """``base/estop``: the latched estop, stamped in sim time (the base's clock, which
-        ``rca estop`` stamps its release with)."""
-        return self.estop.state.model_copy(update={"header": m.Header(stamp=self.t_ns)})
+    def estop_state(self, request: m.EStopQuery) -> m.EStop:
+        """``base/estop``: the latched estop, stamped in sim time (the base's clock)."""
+        return self.rules.estop_state(request)
+
+    @property
+    def estop(self) -> EStopLatch:
+        return self.rules.estop
 
     def _autopilot(self) -> tuple[float, float] | None:
         """The scenario's scripted route: pure pursuit at ``route_speed``."""
@@ -316,6 +293,7 @@ class SimCore:
         self._drive(dt)
         self._vertical(dt)
         self.t_ns += self.dt_ns
+        self.rules.now = self.t_ns
         self._tick += 1
         return self._sensors()
 
@@ -323,14 +301,8 @@ class SimCore:
         cmd = None if self.estop.engaged else self._autopilot()
         braking = False
         if cmd is None:
-            cmd = self._cmd
-            timeout = self.base.command_timeout * 1e9
-            if self.estop.engaged or self._cmd_time is None or \
-                    self.t_ns - self._cmd_time > timeout:
-                if self._cmd_time is not None and cmd != (0.0, 0.0):
-                    self.counters["cmd_timeouts"] += 1
-                cmd = self._cmd = (0.0, 0.0)
-                braking = True
+            out = self.rules.tick(self.t_ns)
+            cmd, braking = (out.v, out.w), out.braking
         v_cmd, w_cmd = cmd
         terrain = self.world.terrain_at(self.x, self.y)
         crr = terrain.rolling_resistance

@@ -1,7 +1,12 @@
 """The sim node: steps the core in sim time on a thread of its own, paced to ``--speed`` x
 real time; the core's declared outputs are published, its inputs (``cmd_vel``) and the
 queries it answers (``base/estop``) queued for that thread, so the core is only ever
-touched by it."""
+touched by it.
+
+As a ROS 2 robot (``robot``, ``services/sim/ros2.py``) it has no input on the stack's keys
+and answers nothing there: its sensors go out on the robot's ROS topics, its commands come
+from ``/cmd_vel`` (queued for the same thread), and only its oracle (``clock``,
+``sim/ground_truth``) is on the stack's keys."""
 
 from __future__ import annotations
 
@@ -10,7 +15,9 @@ import threading
 import time
 from collections import deque
 
+from services.ros2.graph import RosGraph
 from services.sim.core import SimCore
+from services.sim.ros2 import SimRobot
 from shared import messages as m
 from shared.bus import Bus
 from shared.wiring import CoreNode
@@ -20,14 +27,42 @@ log = logging.getLogger("rca.sim")
 BATCH = 10   # steps per pacing check (50 ms of sim time at 200 Hz)
 
 
+class Oracle:
+    """The sim as a ROS 2 robot, as ``CoreNode`` sees it: no input, only its oracle out."""
+
+    INPUTS: dict = {}
+    OUTPUTS = ("clock", "sim/ground_truth")
+
+    def __init__(self, core: SimCore):
+        self.counters = core.counters
+
+
 class SimNode:
-    def __init__(self, bus: Bus, core: SimCore, speed: float = 1.0, duration_s: float = 0.0):
+    def __init__(self, bus: Bus, core: SimCore, speed: float = 1.0, duration_s: float = 0.0,
+                 robot: SimRobot | None = None, domain: int = 0):
         self.core, self.speed, self.duration_s = core, speed, duration_s
         self._inputs: deque = deque(maxlen=64)
         self._urgent: deque = deque(maxlen=64)     # the estop: never behind a command flood
-        self.node = CoreNode(bus, core, deliver=lambda key, fn, msg: (
-            self._urgent if key in core.ANSWERS or core.INPUTS[key].urgent else self._inputs
-        ).append((key, fn, msg)))
+        self.graph: RosGraph | None = None
+        if robot is None:
+            self.node = CoreNode(bus, core, deliver=lambda key, fn, msg: (
+                self._urgent if key in core.ANSWERS or core.INPUTS[key].urgent else self._inputs
+            ).append((key, fn, msg)))
+        else:
+            graph = self.graph = RosGraph(bus, domain, "rca_sim")
+            for topic, rostype in robot.advertised(core.jpeg_quality is not None):
+                graph.advertise(topic, rostype)
+
+            def put(msg: m.Message) -> None:
+                for topic, ros, stamp in robot.samples(msg):
+                    graph.put(topic, ros, stamp)
+
+            def on_cmd_vel(payload: bytes) -> None:
+                self._inputs.append((robot.settings.cmd_vel, lambda p: core.command(
+                    robot.command(p, core.t_ns)), payload))
+
+            self.node = CoreNode(bus, Oracle(core), emit=put)
+            graph.subscribe(robot.settings.cmd_vel, robot.cmd_vel_type, on_cmd_vel)
         self._stop = threading.Event()
         self.done = False
         self._thread = threading.Thread(target=self._run, name="rca-sim-loop", daemon=True)
@@ -62,3 +97,5 @@ class SimNode:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.node.close()
+        if self.graph is not None:
+            self.graph.close()

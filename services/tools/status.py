@@ -23,7 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.up.monitor import MAIN_KEY, SERVICES, StackMonitor
+    from services.up.monitor import SERVICES, StackMonitor
     from shared.bus import Bus, RequestError
     from shared.manifest import services
 
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
           f"{'p99 ms':>7} {'errors':>6} {'shm':>4}  health")
     for name in names:
         st = monitor.stats.get(name)
-        key = MAIN_KEY.get(name) or ""
+        key = monitor.main_key(name) or ""
         rate = monitor.rate(name)
         p50 = f"{st.latency_p50_ms:.1f}" if st and st.latency_p50_ms is not None else "-"
         p99 = f"{st.latency_p99_ms:.1f}" if st and st.latency_p99_ms is not None else "-"

@@ -2,7 +2,8 @@
 
     rca up                                     # sim on scene5_gravel, RCA backend
     rca up --scenario scene2_tactile --backend semantic --record sessions/
-    rca up --no-sim --secure certs/            # a real vehicle: its drivers publish instead
+    rca up --vehicle --no-sim --secure certs/  # a real chair: its ROS 2 drivers and base
+    rca up --vehicle                           # the same, the simulator as a ROS 2 robot
 
 Starts a Zenoh router (or uses the one already listening on ``--router``):
 plain TCP on loopback for development, or with ``--secure DIR`` TLS with
@@ -46,6 +47,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="DIR", help="record the session into DIR")
     parser.add_argument("--no-sim", action="store_true",
                         help="no simulator: the vehicle's drivers publish the sensor keys")
+    parser.add_argument("--vehicle", action="store_true",
+                        help="the vehicle's composition: rca drivers (the robot's ROS 2 sensors "
+                        "in) and rca base (its base controller commanded); the simulator, unless "
+                        "--no-sim, plays that robot on ROS 2 (rca sim --ros2)")
     parser.add_argument("--speed", type=float, default=1.0, help="sim real-time factor, above 0")
     parser.add_argument("--seed", type=int, default=0, help="sim seed")
     parser.add_argument("--router", help=f"a router endpoint to use (a router listening there "

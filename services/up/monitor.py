@@ -19,6 +19,7 @@ from shared.wiring import TIME_JUMP_NS
 #: the services a status lists even while down, and the key whose rate says each works
 SERVICES = tuple(s.name for s in services() if s.watched)
 MAIN_KEY = {s.name: s.main_output for s in services()}
+OTHER_KEY = {s.name: s.other_output for s in services() if s.other_output}
 STALE_S = 3.0          # stats older than this (by the monitor's sensor clock) mean "down"
 LAG_S = 3.0            # a service whose newest input stamp lags the stack's by more: degraded
 SLOW = 0.5             # a main key below this fraction of its table rate: degraded
@@ -109,8 +110,17 @@ class StackMonitor:
         at = self.stats_at.get(service)
         return at is not None and (self.now - at) * 1e-9 < STALE_S
 
+    def main_key(self, service: str) -> str | None:
+        """The key its rate is judged by: its main output, else (when its stats have never
+        shown that key) its other output, where it has one."""
+        key, other = MAIN_KEY.get(service), OTHER_KEY.get(service)
+        st = self.stats.get(service)
+        if other and st is not None and key not in st.keys and other in st.keys:
+            return other
+        return key
+
     def rate(self, service: str) -> float | None:
-        st, key = self.stats.get(service), MAIN_KEY.get(service)
+        st, key = self.stats.get(service), self.main_key(service)
         if st is None or key is None:
             return None
         ks = st.keys.get(key)
@@ -127,7 +137,7 @@ class StackMonitor:
         if st is None:
             return "up"
         why = []
-        key = MAIN_KEY.get(service)
+        key = self.main_key(service)
         if key is not None and st.header.stamp:
             expected = topic(key).rate_hz or 0.0
             rate = self.rate(service) or 0.0

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from services.sim.config import BaseSettings
+from services.base.config import BaseSettings
 from shared import messages as m
 from shared.codec import encode
 from tests.conftest import wait_until

@@ -18,8 +18,8 @@ from shared.manifest import ServiceSpec, inputs, load, outputs, service, service
 
 def test_every_service_folder_with_a_manifest_is_found_in_start_order():
     names = [s.name for s in services()]
-    assert names == ["router", "recorder", "estimator", "terrain", "adapt", "planner", "viewer", "ros2",
-                     "sim"]
+    assert names == ["router", "recorder", "estimator", "terrain", "adapt", "planner", "base",
+                     "viewer", "ros2", "drivers", "sim"]
     assert [s.order for s in services()] == sorted(s.order for s in services())
     with pytest.raises(KeyError, match="no service 'odometry'"):
         service("odometry")
@@ -66,6 +66,13 @@ def test_rca_up_starts_what_this_run_asks_for_in_the_manifest_order():
     assert argv["terrain"][3:6] == ["terrain", "--backend", "semantic"]
     assert argv["recorder"][3:7] == ["recorder", "--out", "out/s", "--autostart"]
     assert argv["viewer"][3:6] == ["view", "--port", "8765"]
+    # the vehicle's composition: the boundary's two services, the sim as a ROS 2 robot
+    argv = {p.name: p.argv for p in specs(_up_args("--vehicle"), "tcp/127.0.0.1:7447",
+                                          own_router=False)}
+    assert list(argv) == ["estimator", "terrain", "planner", "base", "drivers", "sim"]
+    assert argv["base"][3:6] == ["base", "--motor", "ros2"] and "--ros2" in argv["sim"]
+    assert "sim" not in [p.name for p in specs(_up_args("--vehicle", "--no-sim"),
+                                               "tcp/127.0.0.1:7447", own_router=False)]
 
 
 def test_a_manifest_that_is_not_a_spec_is_refused(tmp_path, monkeypatch):

@@ -73,7 +73,7 @@ def test_a_ros_peer_sees_the_node_the_costmap_and_odom_and_its_goal_reaches_the_
             subs = [ros.declare_subscriber(
                 "0/rca/costmap/nav_msgs::msg::dds_::OccupancyGrid_/*",
                 lambda s: got["grid"].append((s.payload.to_bytes(), s.attachment.to_bytes()))),
-                ros.declare_subscriber("0/odom/nav_msgs::msg::dds_::Odometry_/*",
+                ros.declare_subscriber("0/rca/odom/nav_msgs::msg::dds_::Odometry_/*",
                                        lambda s: got["odom"].append(s.payload.to_bytes()))]
             goals: list[m.Goal] = []
             bus.subscribe("goal", goals.append)

@@ -1,6 +1,6 @@
 """The ``[base]`` config section: what the wheelchair's base (its motor controller) enforces
 whatever it is told.  The sim is a base; a real base driver keeps the same contract
-(``docs/reliability.md``)."""
+(``services/base``, ``docs/reliability.md``)."""
 
 from __future__ import annotations
 
