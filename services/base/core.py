@@ -8,7 +8,8 @@ tested once:
 - a command is clipped to ``[base]``'s speed and yaw-rate limits; a non-finite one is
   refused (and the base stops); one computed from a state older than
   ``max_command_age`` is refused and the base brakes at once;
-- with no fresh command for ``command_timeout`` of the base's clock it brakes;
+- with no fresh command for ``command_timeout`` of the base's clock it brakes; before its
+  clock has started (no odometry yet) every command is refused;
 - the estop is latched here (``shared/estop.py``): engaged, every command is refused and
   the motors get zero before anything else leaves; a release must be fresh and newer
   than the engage; ``base/estop`` answers the latched state, stamped with the base's clock.
@@ -44,15 +45,15 @@ class BaseCore:
     ANSWERS = {"base/estop": "estop_state"}
     OUTPUTS: tuple[str, ...] = ()
 
-    def __init__(self, settings: BaseSettings, estop_window_s: float):
+    def __init__(self, settings: BaseSettings, estop_window_s: float, now: int | None = None):
         self.settings = settings
         self.estop = EStopLatch(estop_window_s)
-        self.now = 0                              # the base's clock, ns
+        self.now = now                            # the base's clock, ns (None: not yet)
         self._cmd = (0.0, 0.0)
         self._cmd_time: int | None = None         # when the command in force came
         self.braking = True
         self.counters = {"cmd_refused": 0, "cmd_stale": 0, "cmd_clipped": 0, "cmd_in_estop": 0,
-                         "cmd_timeouts": 0, "estop_releases_refused": 0}
+                         "cmd_timeouts": 0, "cmd_before_clock": 0, "estop_releases_refused": 0}
 
     @classmethod
     def from_config(cls, cfg) -> BaseCore:
@@ -64,7 +65,7 @@ class BaseCore:
     def output(self) -> MotorCommand:
         """What the motors get now."""
         v, w = self._cmd
-        return MotorCommand(self.now, v, w, self.braking)
+        return MotorCommand(self.now or 0, v, w, self.braking)
 
     def command(self, msg: m.TwistStamped) -> MotorCommand | None:
         """Take a velocity command within the base's limits (the motors get it at once);
@@ -74,6 +75,9 @@ class BaseCore:
         b = self.settings
         if self.estop.engaged:
             self.counters["cmd_in_estop"] += 1
+            return None
+        if self.now is None:              # no odometry yet: nothing to judge its age by
+            self.counters["cmd_before_clock"] += 1
             return None
         if not (math.isfinite(v) and math.isfinite(w)):
             self.counters["cmd_refused"] += 1
@@ -96,7 +100,7 @@ class BaseCore:
         """Latch the estop: engaged, the motors get zero now and every command is refused
         until a fresh release, newer than the engage (``shared/estop.py``)."""
         was = self.estop.engaged
-        if not self.estop.on(msg, self.now):
+        if (self.now is None and not msg.engaged) or not self.estop.on(msg, self.now):
             self.counters["estop_releases_refused"] += 1
             return None
         if self.estop.engaged != was:
@@ -108,14 +112,14 @@ class BaseCore:
     def estop_state(self, _request: m.EStopQuery) -> m.EStop:
         """``base/estop``: the latched estop, stamped with the base's clock (which ``rca
         estop`` stamps its release with)."""
-        return self.estop.state.model_copy(update={"header": m.Header(stamp=self.now)})
+        return self.estop.state.model_copy(update={"header": m.Header(stamp=self.now or 0)})
 
     def tick(self, now_ns: int) -> MotorCommand:
         """The base's clock is at ``now_ns``: what the motors get (zero once the command is
         older than ``command_timeout``, or while the estop is engaged).  A clock that went
         back (a restarted base controller, a replay) starts over: no command, the estop
         kept."""
-        if now_ns < self.now - TIME_JUMP_NS:
+        if self.now is not None and now_ns < self.now - TIME_JUMP_NS:
             self.estop.restart_clock()
             self._stop()
         self.now = now_ns

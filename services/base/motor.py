@@ -54,14 +54,15 @@ class FakeMotor(Motor):
         def run() -> None:
             while not self._stop.wait(self.period):
                 now = self.clock()
-                self._follow(now)
+                self.read(now)
                 on_clock(now)
 
         self._thread = threading.Thread(target=run, name="rca-base-fake-motor", daemon=True)
         self._thread.start()
 
-    def _follow(self, now: int) -> None:
-        """The wheels move toward the target at the base's limits over the time since."""
+    def read(self, now: int) -> None:
+        """An odometry reading at ``now``: the wheels have moved toward what they were
+        sent, at the base's limits, over the time since the last."""
         with self._lock:
             dt = 0.0 if self._last is None else max(0.0, (now - self._last) * 1e-9)
             self._last = now
@@ -69,7 +70,7 @@ class FakeMotor(Motor):
         rate = self.settings.brake_decel if target.braking else self.settings.max_accel
         step = rate * dt
         self.v += max(-step, min(step, target.v - self.v))
-        self.w = target.w if abs(target.w) < abs(self.w) or not target.braking else 0.0
+        self.w = 0.0 if target.braking else target.w
 
     def send(self, command: MotorCommand) -> None:
         with self._lock:
@@ -108,16 +109,23 @@ class Ros2Motor(Motor):
         self.graph.subscribe(self.odom, "nav_msgs/msg/Odometry", on_odom, keep=1)
 
     def send(self, command: MotorCommand) -> None:
-        from services.ros2 import bridge as b
-
-        t = b.typestore().types
-        vec = t["geometry_msgs/msg/Vector3"]
-        twist = t["geometry_msgs/msg/Twist"](linear=vec(x=command.v, y=0.0, z=0.0),
-                                             angular=vec(x=0.0, y=0.0, z=command.w))
-        msg = t["geometry_msgs/msg/TwistStamped"](
-            header=t["std_msgs/msg/Header"](stamp=b._stamp(command.stamp), frame_id="base_link"),
-            twist=twist) if self.stamped else twist
-        self.graph.put(self.topic, msg, command.stamp)
+        self.graph.put(self.topic, ros_command(command, self.stamped), command.stamp)
 
     def close(self) -> None:
         self.graph.close()
+
+
+def ros_command(command: MotorCommand, stamped: bool = True):
+    """A motor command as ``geometry_msgs/msg/TwistStamped`` (in base_link, stamped with the
+    base's clock), or plain ``Twist``."""
+    from services.ros2 import bridge as b
+
+    t = b.typestore().types
+    vec = t["geometry_msgs/msg/Vector3"]
+    twist = t["geometry_msgs/msg/Twist"](linear=vec(x=command.v, y=0.0, z=0.0),
+                                         angular=vec(x=0.0, y=0.0, z=command.w))
+    if not stamped:
+        return twist
+    return t["geometry_msgs/msg/TwistStamped"](
+        header=t["std_msgs/msg/Header"](stamp=b._stamp(command.stamp), frame_id="base_link"),
+        twist=twist)

@@ -29,6 +29,7 @@ counts it.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from typing import Literal
@@ -44,8 +45,11 @@ from shared.spectra import AXES as SPECTRUM_AXES
 from shared.spectra import SpectrumWindower
 from shared.wiring import TIME_JUMP_NS, Input
 
+log = logging.getLogger("rca.estimator")
+
 STILL_SAMPLES = 100       # 0.5 s at 200 Hz: the stationarity test's window
 STILL_EVERY = 50          # how often it runs, samples
+GRAVITY_TOLERANCE = 10.0  # degrees between gravity at rest and +z of base_link: a mount error
 
 
 def _skew(v) -> np.ndarray:
@@ -88,6 +92,7 @@ class EstimatorCore:
         self._still_gyro = np.zeros((STILL_SAMPLES, 3))
         self._still_accel = np.zeros((STILL_SAMPLES, 3))
         self._still_n = 0
+        self._gravity_checked = False
         self._r_filter: np.ndarray | None = None   # filter orientation, base in odom
         self._last_quat: tuple | None = None        # the last odometry orientation
         self._position = (0.0, 0.0, 0.0)
@@ -270,12 +275,28 @@ class EstimatorCore:
                  and self._still_accel.std(axis=0).max() < self.s.stationary_accel_std
                  and np.linalg.norm(mean) < 0.05
                  and not (self._odom and self._odom[-1][3]))
+        if still and not self._gravity_checked:
+            self._check_gravity(self._still_accel.mean(axis=0))
         if still:
             beta = 1.0 - math.exp(-STILL_EVERY / self.rate_hz / self.s.bias_time_constant_s)
             if self.counters["bias_updates"] == 0:
                 beta = 1.0
             self._bias += beta * (mean - self._bias)
             self.counters["bias_updates"] += 1
+
+    def _check_gravity(self, accel: np.ndarray) -> None:
+        """At the first rest: the specific force must point up, along +z of base_link
+        (within ``GRAVITY_TOLERANCE``); else the IMU is not where its frame says (a mount
+        error: its transform, or ``[ros2.mounts]``), named once and counted."""
+        self._gravity_checked = True
+        norm = float(np.linalg.norm(accel))
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, accel[2] / norm)))) if norm else 180.0
+        if angle > GRAVITY_TOLERANCE:
+            self.counters["gravity_off_z"] = 1
+            log.warning("estimator: at rest the IMU's gravity is %.0f degrees from +z of "
+                        "base_link (specific force x %.2f, y %.2f, z %.2f m/s^2): the IMU's "
+                        "mount is wrong (its frame's transform on /tf_static, or [ros2.mounts])",
+                        angle, *accel)
 
     @property
     def gyro_bias(self) -> np.ndarray:

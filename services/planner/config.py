@@ -60,6 +60,9 @@ class PlannerSettings(Section):
     decay_time: float = Field(default=10.0, gt=0, description="s, as CMU's decayTime")
     costmap_timeout: float = Field(default=0.5, gt=0)
     state_timeout: float = Field(default=0.2, gt=0)
+    points_timeout: float = Field(default=0.5, gt=0, description=(
+        "s of sensor time: a lidar that has sent points and then goes silent this long "
+        "stops the chair ('points stale'): without it no curb is seen"))
     stall_time: float = Field(default=8.0, gt=0, description=(
         "s of sensor time without coming stall_distance closer to the goal: a stall"))
     stall_distance: float = Field(default=0.5, gt=0, description="m")

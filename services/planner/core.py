@@ -33,7 +33,8 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
   the ride it expects (ride units and a speed exponent) below ``ride_target``;
   linear and angular acceleration and jerk limits; a stop at the goal.
 - **Safety.**  It stops, naming the reason, when the costmap is older than
-  ``costmap_timeout`` or the state older than ``state_timeout``, with no goal,
+  ``costmap_timeout`` or the state older than ``state_timeout``, when a lidar that has
+  sent points goes silent for ``points_timeout`` (no curb would be seen), with no goal,
   or under an engaged estop (at once: the estop is an urgent input; and at start
   until the base says whether its latched estop is engaged); it resumes by itself.  Every stop has its reason in
   ``planner/status`` and a counter ``stops <reason>`` (cycles) in the stats.
@@ -60,6 +61,7 @@ from shared.ground import around
 from shared.wiring import TIME_JUMP_NS, Input
 
 ESTOP_UNKNOWN = "estop state unknown"   # until the base answers base/estop
+POINTS_STALE = "points stale (the lidar went silent: no curb would be seen)"
 KEEP_TURN = math.radians(3)   # a kept path may point this much worse than the best
 SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
 
@@ -150,6 +152,7 @@ class PlannerCore:
         self.estop = EStopLatch(self.limits.estop_release_window)
         self.estop_reason = "estop engaged"
         self.last_costmap: int | None = None
+        self.last_points: int | None = None   # a lidar, once it has spoken, must go on
         self._next_cycle: int | None = None
         self._last_out = 0                    # the newest stamp put on an output
         self._best: tuple[float, int | None] = (math.inf, None)
@@ -274,6 +277,7 @@ class PlannerCore:
         below it) or a return in it stands more than ``obstacle_height`` above the lowest
         ground around it (a flowerbed's canopy, a wall)."""
         self.limits.check_points(len(pc.points))
+        self.last_points = max(self.last_points or 0, pc.header.stamp)
         if not self._states or self._states[-1].header.stamp < pc.header.stamp:
             self._held_points = pc          # fused once the state of its stamp is known
             return
@@ -403,6 +407,8 @@ class PlannerCore:
             return self._stop(stamp, "no goal", "idle", dt, urgent=False)
         if self.last_costmap is None or stamp - self.last_costmap > s.costmap_timeout * 1e9:
             return self._stop(stamp, "costmap stale", dt=dt)
+        if self.last_points is not None and stamp - self.last_points > s.points_timeout * 1e9:
+            return self._stop(stamp, POINTS_STALE, dt=dt)   # no curb would be seen
         assert self.state is not None        # on_state set it before the cycle
         x, y = self.state.position.x, self.state.position.y
         yaw = geometry.yaw_of(self.state.orientation.as_array())

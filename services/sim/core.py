@@ -197,7 +197,7 @@ class SimCore:
         self.vz = self.vroll = self.vpitch = 0.0
         self.az = self.a_pitch = 0.0
         self._road = contact
-        self.rules = BaseCore(self.base, cfg.limits.estop_release_window)
+        self.rules = BaseCore(self.base, cfg.limits.estop_release_window, now=0)
         self._route = list(scenario.route) * scenario.route_loops
         self._route_i = 0
         self.blocked = False

@@ -5,7 +5,8 @@ asks for their liveliness tokens and the terrain's backend (as the operator: onl
 it may ask), and prints one row per service with its health: up, DOWN, or
 DEGRADED when its main output rate drops or its inputs stop advancing.  Errors
 count handler errors, bad payloads and refused ones (too large, stamped far
-ahead).  Exit status 1 when no service answers.
+ahead); below the table each service's refusals are named (``drivers: refused /imu/data
+3, rate off /imu/data 1``).  Exit status 1 when no service answers.
 """
 
 from __future__ import annotations
@@ -15,6 +16,19 @@ import time
 
 from shared import messages as m
 from shared.service import add_bus_arguments, tool_config
+
+
+#: the counters that name bad input a service refused or a stream it judged off
+COMPLAINTS = ("refused ", "rate off ", "gravity_off_z")
+
+
+def complaints(stats: m.Stats | None) -> str:
+    """What a service refused or found wrong, by name (``refused /imu/data 3, rate off
+    /imu/data 1``), from its stats' counters; "" when nothing."""
+    if stats is None:
+        return ""
+    return ", ".join(f"{k} {n}" for k, n in sorted(stats.counters.items())
+                     if n and k.startswith(COMPLAINTS))
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -64,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name:<11} {'yes' if name in alive else 'no':<6} {key:<18} "
               f"{f'{rate:.1f}' if rate else '-':>8} {p50:>7} {p99:>7} {errors:>6} {shm:>4}  "
               f"{monitor.health(name, alive)}")
+    for name in names:
+        said = complaints(monitor.stats.get(name))
+        if said:
+            print(f"{name}: {said}")
     if backend is not None:
         models = ", ".join(f"{k} {v}" for k, v in backend.model_ids.items())
         print(f"terrain backend: {backend.current} (available: {', '.join(backend.available)})"
