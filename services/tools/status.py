@@ -17,7 +17,6 @@ import time
 from shared import messages as m
 from shared.service import add_bus_arguments, tool_config
 
-
 #: the counters that name bad input a service refused or a stream it judged off
 COMPLAINTS = ("refused ", "rate off ", "gravity_off_z")
 
