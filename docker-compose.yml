@@ -14,6 +14,11 @@
 # Foxglove view with `--profile view` (published on the chair's 127.0.0.1:8765 only: reach it
 # through `ssh -L 8765:127.0.0.1:8765 chair`, then ws://127.0.0.1:8765; it connects as the
 # viewer and the app cannot publish).
+# On a real chair, `--profile vehicle`: rca drivers reads the robot's ROS 2 sensors (camera,
+# IMU, lidar, odometry, TF; topics and mounts in config/wheelchair.toml's [ros2]) and rca base
+# commands its base controller (TwistStamped on /cmd_vel); connect the robot's rmw_zenohd to
+# this zenohd (its `connect` endpoint tls/<chair>:7448) with the `drivers` certificate
+# (certs/<vehicle>/drivers/), one of the identities with rules on ROS domain 0's keys.
 # ROS 2 (rmw_zenoh) with `--profile ros2`: the bridge connects as `ros2`, the one identity
 # with rules on ROS domain 0's keys; a ROS machine's router joins with that certificate.
 # Learning on the vehicle with `--profile adapt`: rca adapt, from an image with torch
@@ -109,6 +114,22 @@ services:
       - ./certs/${RCA_VEHICLE_ID:-wheelchair}/sim:/certs:ro
     command: ["sim", "--scenario", "scene1_curb_ramp"]
     profiles: ["sim"]
+
+  drivers:
+    <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/drivers:/certs:ro
+    command: ["drivers", "--domain", "0"]
+    profiles: ["vehicle"]
+
+  base:
+    <<: *rca-service
+    volumes:
+      - ./config:/app/config:ro
+      - ./certs/${RCA_VEHICLE_ID:-wheelchair}/base:/certs:ro
+    command: ["base", "--motor", "ros2", "--domain", "0"]
+    profiles: ["vehicle"]
 
   ros2:
     <<: *rca-service

@@ -72,10 +72,12 @@ class TerrainCore:
         self.frames = 0
 
     def set_camera(self, camera: PinholeCamera) -> None:
-        self.camera = camera
-        self.grid = PatchGrid(camera.width, camera.height, self.s.patch_size, self.s.stride)
-        self.projection = GroundProjection(camera, self.grid, self.s.resolution, self.s.range_m,
+        """Serve ``camera`` from now on; one too small for the patches is refused
+        (``ValueError``, naming the smallest size) and the old camera kept."""
+        grid = PatchGrid(camera.width, camera.height, self.s.patch_size, self.s.stride)
+        self.projection = GroundProjection(camera, grid, self.s.resolution, self.s.range_m,
                                            self.s.width_m)
+        self.camera, self.grid = camera, grid
         self._scaled: dict[int, tuple[PinholeCamera, PatchGrid]] = {1: (camera, self.grid)}
 
     def reduction(self, backend: Backend, encoding: str = "jpeg") -> int | None:

@@ -14,7 +14,9 @@ class PatchGrid:
     def __init__(self, width: int, height: int, patch: int, stride: int):
         top = height // 2
         if height - top < patch or width < patch:
-            raise ValueError(f"a {width}x{height} image has no room for {patch} px patches")
+            raise ValueError(f"a {width}x{height} camera is too small for {patch} px patches "
+                             f"over the lower half of the image ([terrain] patch_size): the "
+                             f"smallest it serves is {patch}x{2 * patch}")
         xs = list(range(0, width - patch + 1, stride))
         ys = list(range(top, height - patch + 1, stride))
         self.rows, self.cols = len(ys), len(xs)

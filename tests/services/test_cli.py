@@ -88,14 +88,19 @@ def test_compose_file_validates():
         if os.environ.get("CI"):
             pytest.fail("docker-compose is missing: .ci/run installs it")
         pytest.skip("docker-compose (Debian package) is not installed")
-    out = subprocess.run([exe, "-f", str(COMPOSE), "config", "-q"], capture_output=True,
-                         text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
+    for profile in ([], ["--profile", "vehicle"], ["--profile", "sim"]):
+        out = subprocess.run([exe, "-f", str(COMPOSE), *profile, "config", "-q"],
+                             capture_output=True, text=True, cwd=ROOT)
+        assert out.returncode == 0, (profile, out.stderr)
 
 
 def test_compose_services_run_real_rca_commands():
     services = compose_services()
     assert services["sim"]["profiles"] == ["sim"]
+    # on a real chair: the ROS 2 boundary's two services, and no simulator
+    assert [n for n, svc in services.items() if "vehicle" in svc.get("profiles", [])] == \
+        ["drivers", "base"]
+    assert services["base"]["command"][:3] == ["base", "--motor", "ros2"]
     assert services["zenohd"]["image"].startswith("eclipse/zenoh:")
     # the secure bus by default: the generated router config, published on loopback only
     assert services["zenohd"]["command"] == ["-c", "/app/config/zenoh/router-secure.json5"]

@@ -338,6 +338,17 @@ def test_a_camera_info_claiming_a_huge_camera_is_refused_before_any_allocation(m
                                     points=np.zeros((CFG.limits.max_points + 1, 3), np.float32)))
 
 
+def test_a_webcam_too_small_for_the_patches_is_refused_with_the_size_it_needs(models):
+    core = TerrainCore(settings(models), CAM, make_backend("rca", settings(models)))
+    webcam = PinholeCamera([[500, 0, 319.5], [0, 500, 239.5], [0, 0, 1]], np.zeros(5), 640, 480,
+                           CAM.base_from_camera)
+    with pytest.raises(ValueError, match="a 640x480 camera is too small for 256 px patches .* "
+                                         "the smallest it serves is 256x512"):
+        core.on_camera_info(webcam.to_info(m.Header(stamp=1)))
+    assert (core.camera.width, core.camera.height) == (1280, 1024)   # the old one serves on
+    assert len(core.on_image(frame(lanes_frame("asphalt", "grass")))) == 2
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("jpeg", [False, True])
 @pytest.mark.parametrize("distortion", [None, [-0.12, 0.03, 0.0005, -0.0003, 0.0]])
