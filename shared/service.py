@@ -108,10 +108,11 @@ def stop_on_signal(stop: threading.Event, service: str) -> Callable[[int, Any], 
 
 def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | None],
                 args: argparse.Namespace, *, mode: str | None = None,
-                default_listen: list[str] | None = None) -> int:
+                default_listen: list[str] | None = None, identity: str | None = None) -> int:
     """Open the bus, build the node, serve until SIGINT/SIGTERM, close everything.  The
     service is announced up (``health/<service>``) once its node is built and subscribed,
-    so what waits for it (``rca up`` before it starts the sim) misses none of its input."""
+    so what waits for it (``rca up`` before it starts the sim) misses none of its input.
+    ``identity``: the certificate it connects with on the secure bus (default: its name)."""
     setup_logging(args.log_level)
     try:
         cfg = config_from_args(args)
@@ -119,7 +120,8 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
             cfg.zenoh.listen = list(default_listen)
         if cfg.zenoh.certs:
             from shared.security import identity_files
-            identity_files(cfg.zenoh.certs, cfg.zenoh.identity or service, cfg.vehicle_id)
+            identity_files(cfg.zenoh.certs, cfg.zenoh.identity or identity or service,
+                           cfg.vehicle_id)
     except (ConfigError, ValueError) as exc:
         log.error("refusing to start %s: %s", service, exc)
         return 2
@@ -127,7 +129,8 @@ def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | N
     previous = {s: signal.signal(s, stop_on_signal(stop, service))
                 for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Bus(cfg, service, mode=mode, wait_s=None, stop=stop, announce=False) as bus:
+        with Bus(cfg, service, mode=mode, wait_s=None, stop=stop, announce=False,
+                 identity=identity) as bus:
             try:
                 node = make_node(bus, cfg)
             except ValueError as exc:    # a bad config section or model (ConfigError too)
