@@ -19,7 +19,7 @@ from shared.manifest import ServiceSpec, inputs, load, outputs, service, service
 def test_every_service_folder_with_a_manifest_is_found_in_start_order():
     names = [s.name for s in services()]
     assert names == ["router", "recorder", "estimator", "terrain", "adapt", "planner", "base",
-                     "viewer", "ros2", "drivers", "sim"]
+                     "viewer", "ros2", "drivers", "camera", "sim"]
     assert [s.order for s in services()] == sorted(s.order for s in services())
     with pytest.raises(KeyError, match="no service 'odometry'"):
         service("odometry")
