@@ -13,17 +13,16 @@ estop, ``base/estop`` answered) between the planner's ``cmd_vel`` and the motors
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
+from services.ros2.graph import add_domain_argument
 from shared.service import add_bus_arguments, run_service
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motor", choices=["ros2", "fake"], default="ros2",
                         help="what the base drives (default: a ROS 2 base controller)")
-    parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
-                        help="--motor ros2: ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
+    add_domain_argument(parser, "--motor ros2: ")
     parser.add_argument("--node", default="rca_base", help="--motor ros2: the node's name")
     add_bus_arguments(parser)
 

@@ -12,15 +12,14 @@ stats (``rca status``) and logged; the rest go on.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
+from services.ros2.graph import add_domain_argument
 from shared.service import add_bus_arguments, run_service
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
-                        help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
+    add_domain_argument(parser)
     parser.add_argument("--node", default="rca_drivers", help="the node's name in the ROS graph")
     parser.add_argument("--list", action="store_true",
                         help="print the mapping table (with this config's topics) and exit")

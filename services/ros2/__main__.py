@@ -24,15 +24,14 @@ memory, ``route_size`` square around the chair; anything else is refused and cou
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
+from services.ros2.graph import add_domain_argument
 from shared.service import add_bus_arguments
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
-                        help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
+    add_domain_argument(parser)
     parser.add_argument("--node", default="rca", help="the node's name in the ROS graph")
     parser.add_argument("--humble", action="store_true", help="publish as Humble's rmw_zenoh "
                         "does: no type hash in the keys and liveliness tokens")

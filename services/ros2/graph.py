@@ -5,10 +5,19 @@ a Zenoh callback).  The keys and tokens are ``bridge.py``'s."""
 
 from __future__ import annotations
 
+import argparse
 import threading
 from collections.abc import Callable
 
 from services.ros2 import bridge as b
+
+
+def add_domain_argument(parser: argparse.ArgumentParser, what: str = "") -> None:
+    """``--domain``: the ROS domain (default ``$ROS_DOMAIN_ID``, else 0)."""
+    from shared.security import ros_domain
+
+    parser.add_argument("--domain", type=int, default=ros_domain(),
+                        help=f"{what}ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
 
 
 class RosGraph:

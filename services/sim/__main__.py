@@ -10,9 +10,9 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
+from services.ros2.graph import add_domain_argument
 from shared.service import add_bus_arguments, run_service
 
 
@@ -35,8 +35,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="the sim as a ROS 2 robot: its sensors on the robot's ROS topics "
                              "([ros2.topics]), driven by TwistStamped on [ros2] cmd_vel, only "
                              "its ground truth and clock on the stack's keys")
-    parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
-                        help="--ros2: ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)")
+    add_domain_argument(parser, "--ros2: ")
     parser.add_argument("--calibrate", action="store_true",
                         help="drive each class of ground on a straight strip at 0.5 and 1 m/s "
                              "and print how it feels (ISO 2631-1 Wk RMS, rates, frequency)")
