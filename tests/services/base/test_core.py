@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from pamoja import ros2  # the dev extra: rmw_zenoh keys and CDR by an implementation not ours
 
 from services.base.config import BaseSettings
 from services.base.core import BaseCore, MotorCommand
@@ -15,7 +16,6 @@ from services.base.motor import FakeMotor, ros_command
 from services.ros2 import bridge as b
 from shared import messages as m
 
-ros2 = pytest.importorskip("pamoja.ros2")
 TICK = 20_000_000          # ns: the motor's odometry at 50 Hz
 
 

@@ -14,6 +14,7 @@ import threading
 
 import numpy as np
 import pytest
+from pamoja import ros2  # the dev extra: rmw_zenoh keys and CDR by an implementation not ours
 
 from services.ros2 import bridge as b
 from shared import geometry
@@ -34,7 +35,6 @@ from tests.services.drivers.test_core import (
 from tests.stack import ROOT
 
 pytestmark = pytest.mark.integration          # real processes on a real router
-ros2 = pytest.importorskip("pamoja.ros2")
 RCA = [sys.executable, "-m", "services.cli"]
 
 

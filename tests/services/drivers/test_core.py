@@ -12,6 +12,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from pamoja import ros2  # the dev extra: rmw_zenoh keys and CDR by an implementation not ours
 
 from services.drivers.core import DriversCore
 from services.estimator.core import EstimatorCore
@@ -25,7 +26,6 @@ from shared.camera import PinholeCamera
 from shared.config import load_config
 from tests.services.sim.test_core import lanes
 
-ros2 = pytest.importorskip("pamoja.ros2")
 CFG = load_config(env={})
 T = b.typestore().types
 SIDEWAYS = geometry.rpy_to_matrix(math.pi / 2, 0.0, 0.0)     # an IMU on its side
