@@ -131,9 +131,12 @@ def test_a_robots_ros2_sensors_reach_the_stack_in_base_link_and_bad_ones_are_nam
     yuv = T["sensor_msgs/msg/Image"](header=header(t0, "camera"), height=2, width=2,
                                      encoding="yuv422", is_bigendian=0, step=4,
                                      data=np.zeros(8, np.uint8))
-    assert wait_until(lambda: robot.put("/tf_static", "tf2_msgs/msg/TFMessage", tf_msg) or
-                      robot.put("/imu/data", "sensor_msgs/msg/Imu",
-                                pamoja_imu(t0, "imu_link", [0, 0, 0], up), t0) or got["imu"], 20)
+    # TF first (keys are not ordered across each other): until the bridge says it has it
+    assert wait_until(lambda: robot.put("/tf_static", "tf2_msgs/msg/TFMessage", tf_msg) or (
+        stats and stats[-1].counters.get("tf_links", 0) >= 2), 20), stats[-1:]
+    robot.put("/imu/data", "sensor_msgs/msg/Imu", pamoja_imu(t0, "imu_link", [0, 0, 0], up), t0)
+    assert wait_until(lambda: got["imu"], 20)
+
     def refused(topic: str) -> bool:
         return bool(stats) and bool(stats[-1].counters.get(f"refused {topic}"))
 
