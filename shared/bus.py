@@ -258,11 +258,14 @@ class Bus:
             name, handler, msg), prepare), self._urgent() if urgent else self._dispatcher)
 
     def subscribe_raw(self, pattern: str, handler: Callable[[str, bytes], None], *,
-                      keep: int | None = None, bulk: bool = False) -> None:
+                      keep: int | None = None, bulk: bool = False,
+                      history: bool = False) -> None:
         """Call ``handler(key, payload)`` with the exact bytes of every sample on a key
         expression (e.g. ``bus.keys.all``), without decoding; ``bulk``: samples up to
         ``[limits] max_bulk_bytes`` on keys outside the table (a ROS image), else the key's
-        own limit."""
+        own limit; ``history``: also the samples a publisher with a cache put before this
+        subscription (zenoh-ext's advanced subscriber, as rmw_zenoh reads a transient-local
+        topic such as ``/tf_static``)."""
 
         def process(sample) -> None:
             payload = sample.payload.to_bytes()
@@ -271,7 +274,7 @@ class Bus:
             self._call(pattern, handler, key, payload)
 
         self._declare_subscriber(pattern, self._inbox(pattern, keep, process), self._dispatcher,
-                                 self.cfg.limits.max_bulk_bytes if bulk else None)
+                                 self.cfg.limits.max_bulk_bytes if bulk else None, history)
 
     def _inbox(self, name: str, keep, process, prepare=None) -> Inbox:
         """A keep=N inbox holds many more waiting samples than it will process (only the
@@ -292,7 +295,7 @@ class Bus:
         return lim.max_bulk_bytes if bulk else lim.max_message_bytes
 
     def _declare_subscriber(self, key: str, inbox: Inbox, dispatcher: Dispatcher,
-                            limit: int | None = None) -> None:
+                            limit: int | None = None, history: bool = False) -> None:
         dispatcher.add(inbox)
         put = dispatcher.put
         fixed = limit if limit is not None else None if "*" in key else self.size_limit(key)
@@ -307,7 +310,14 @@ class Bus:
                 return
             put(inbox, sample, size)
 
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        if history:
+            import zenoh.ext
+
+            self._declared.append(zenoh.ext.declare_advanced_subscriber(
+                self.session, key, on_sample,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True)))
+        else:
+            self._declared.append(self.session.declare_subscriber(key, on_sample))
 
     def declare_raw_subscriber(self, key: str, callback: Callable[[Any], None]) -> None:
         """A plain zenoh subscriber on a full key (a raw sink, a probe), undeclared with the

@@ -356,11 +356,14 @@ def acl(vehicles: list[str], ros_domain: int = 0,
 
     reads = {v: scoped(v) for v in vehicles}
     ros = [f"{ros_domain}/**", f"@ros2_lv/{ros_domain}/**"]
-    ros_rules = [rule("ros2 put ingress", "ingress", ["put"], ros[:1]),
+    # queries and queryables too: a transient-local topic's history (``/tf_static``) is
+    # asked of its publisher's cache (zenoh-ext's advanced publisher and subscriber)
+    ros_rules = [rule("ros2 put ingress", "ingress", ["put", "query", "reply"], ros[:1]),
                  rule("ros2 graph ingress", "ingress", ["liveliness_token", "declare_subscriber",
-                      "declare_liveliness_subscriber", "liveliness_query"], ros),
-                 rule("ros2 deliver egress", "egress", ["put", "reply", "declare_subscriber",
-                      "liveliness_token"], ros)]
+                      "declare_queryable", "declare_liveliness_subscriber",
+                      "liveliness_query"], ros),
+                 rule("ros2 deliver egress", "egress", ["put", "query", "reply",
+                      "declare_subscriber", "declare_queryable", "liveliness_token"], ros)]
     subjects.append({"id": ROUTER, "cert_common_names": [common_name(ROUTER)]})
     policies.append({"id": ROUTER, "rules": [r for v in vehicles for r in reads[v]],
                      "subjects": [ROUTER]})

@@ -18,8 +18,8 @@ class DriversNode:
         self.graph = RosGraph(bus, domain, node)
         for sensor, topic in core.subscriptions():
             handler = partial(self.node.call, topic, partial(core.on_sample, sensor.name))
-            self.graph.subscribe(topic, sensor.rostype, handler,
-                                 keep=1 if sensor.bulk else None, bulk=sensor.bulk)
+            self.graph.subscribe(topic, sensor.rostype, handler, keep=1 if sensor.bulk else None,
+                                 bulk=sensor.bulk, latched=sensor.latched)
 
     def close(self) -> None:
         self.graph.close()

@@ -38,14 +38,25 @@ class RosGraph:
             b.endpoint_token(self.domain, self.zid, 0, self.node, ep, self.humble)))
         return self._entity
 
-    def advertise(self, topic: str, rostype: str) -> None:
-        """A publisher of ``topic`` (once per topic)."""
+    def advertise(self, topic: str, rostype: str, latched: bool = False) -> None:
+        """A publisher of ``topic`` (once per topic); ``latched``: transient local, as
+        rmw_zenoh makes one (zenoh-ext's advanced publisher, its last sample cached for a
+        subscriber that comes later: ``/tf_static``)."""
         if topic in self._pubs:
             return
         entity = self._endpoint(topic, rostype, "MP")
         gid = self.zid.encode()[:8].ljust(8, b"0") + entity.to_bytes(8, "little")
-        zpub = self.bus.session.declare_publisher(
-            b.topic_key(self.domain, topic, rostype, humble=self.humble))
+        key = b.topic_key(self.domain, topic, rostype, humble=self.humble)
+        if latched:
+            import zenoh.ext
+
+            zpub = zenoh.ext.declare_advanced_publisher(
+                self.bus.session, key, cache=zenoh.ext.CacheConfig(max_samples=1),
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None,
+                                                                    sporadic_heartbeat=None),
+                publisher_detection=True)
+        else:
+            zpub = self.bus.session.declare_publisher(key)
         self._pubs[topic] = (zpub, gid, rostype)
 
     def put(self, topic: str, msg, stamp: int) -> None:
@@ -61,12 +72,14 @@ class RosGraph:
         zpub.put(payload, attachment=b.attachment(seq, stamp, gid))
 
     def subscribe(self, topic: str, rostype: str, handler: Callable[[bytes], None], *,
-                  keep: int | None = None, bulk: bool = False) -> None:
+                  keep: int | None = None, bulk: bool = False, latched: bool = False) -> None:
         """``handler(payload)`` on the bus's dispatcher for every sample of ``topic`` (any
-        type hash: Humble's too)."""
+        type hash: Humble's too); ``latched``: also what a transient-local publisher put
+        before (its cache)."""
         self._endpoint(topic, rostype, "MS")
         self.bus.subscribe_raw(b.topic_key(self.domain, topic, rostype, hashed=False),
-                               lambda _key, payload: handler(payload), keep=keep, bulk=bulk)
+                               lambda _key, payload: handler(payload), keep=keep, bulk=bulk,
+                               history=latched)
 
     def close(self) -> None:
         for token in self._tokens:

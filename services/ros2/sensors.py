@@ -336,6 +336,7 @@ class Sensor:
     convert_in: Callable[[Any, Context], m.Stamped] | None
     frame_rule: str
     bulk: bool = False        # large samples: [limits] max_bulk_bytes, newest kept
+    latched: bool = False     # transient local (/tf_static): a later subscriber gets the last
 
 
 SENSORS: tuple[Sensor, ...] = (
@@ -354,6 +355,7 @@ SENSORS: tuple[Sensor, ...] = (
     Sensor("odom", "/odom", "nav_msgs/msg/Odometry", "odom", odometry_in,
            "odom -> base_link ([ros2] base_frame)"),
     Sensor("tf", "/tf", "tf2_msgs/msg/TFMessage", None, None, "feeds the frames"),
-    Sensor("tf_static", "/tf_static", "tf2_msgs/msg/TFMessage", None, None, "feeds the frames"),
+    Sensor("tf_static", "/tf_static", "tf2_msgs/msg/TFMessage", None, None, "feeds the frames",
+           latched=True),
 )
 BY_NAME = {s.name: s for s in SENSORS}

@@ -50,8 +50,8 @@ class SimNode:
             ).append((key, fn, msg)))
         else:
             graph = self.graph = RosGraph(bus, domain, "rca_sim")
-            for topic, rostype in robot.advertised(core.jpeg_quality is not None):
-                graph.advertise(topic, rostype)
+            for topic, rostype, latched in robot.advertised(core.jpeg_quality is not None):
+                graph.advertise(topic, rostype, latched)
 
             def put(msg: m.Message) -> None:
                 for topic, ros, stamp in robot.samples(msg):

@@ -5,7 +5,8 @@ publishes its drivers' topics (the mapping table's, ``services/ros2/sensors.py``
 ``[ros2.topics]``' names) and drives from ``geometry_msgs/TwistStamped`` on ``[ros2]
 cmd_vel``.  Its sensors sit where a real chair's do, in frames of their own that
 ``/tf_static`` gives: the IMU on its side (:data:`IMU_MOUNT`, 90 degrees about x), the
-lidar above the seat, the camera's optical frame at the config's mount.  So a stack that
+lidar above the seat, the camera's optical frame at the config's mount; like
+``robot_state_publisher`` it says so once, on a transient-local ``/tf_static``.  So a stack that
 drives it has gone through the whole boundary: TF, rotations, CDR, rmw_zenoh's keys.
 
 Its ground truth and clock stay on the stack's keys (``sim/ground_truth``, ``clock``): the
@@ -39,30 +40,39 @@ class SimRobot:
         self.settings = settings
         self.base_frame = settings.base_frame
         self.camera_mount = camera_mount
+        self._mounts_sent = False
 
     def topic(self, name: str) -> str:
         """The robot's topic of a mapping-table row (its default when the config reads none)."""
         return self.settings.topics.get(name) or BY_NAME[name].topic
 
-    def advertised(self, jpeg: bool) -> list[tuple[str, str]]:
+    def advertised(self, jpeg: bool) -> list[tuple[str, str, bool]]:
+        """(topic, ROS type, latched) of each topic the robot publishes."""
         names = ["compressed" if jpeg else "image", "camera_info", "imu", "points", "odom",
                  "tf_static"]
-        return [(self.topic(n), BY_NAME[n].rostype) for n in names]
+        return [(self.topic(n), BY_NAME[n].rostype, BY_NAME[n].latched) for n in names]
 
     def samples(self, msg: m.Message) -> list[tuple[str, object, int]]:
-        """(topic, ROS message, stamp) for one of the core's sensor messages."""
+        """(topic, ROS message, stamp) for one of the core's sensor messages; the first goes
+        after the mounts (once, latched)."""
         stamp = msg.header.stamp if isinstance(msg, m.Stamped) else 0
+        out: list[tuple[str, object, int]] = []
+        if not self._mounts_sent:
+            self._mounts_sent = True
+            out.append((self.topic("tf_static"), s.tf_out(stamp, [
+                (self.base_frame, IMU_FRAME, IMU_MOUNT),
+                (self.base_frame, LIDAR_FRAME, LIDAR_MOUNT),
+                (self.base_frame, CAMERA_FRAME, self.camera_mount)]), stamp))
+        return out + self._converted(msg, stamp)
+
+    def _converted(self, msg: m.Message, stamp: int) -> list[tuple[str, object, int]]:
         if isinstance(msg, m.Imu):
             return [(self.topic("imu"), s.imu_out(msg, IMU_FRAME, IMU_MOUNT), stamp)]
         if isinstance(msg, m.Image):
             name = "compressed" if msg.encoding == "jpeg" else "image"
             return [(self.topic(name), s.image_out(msg, CAMERA_FRAME), stamp)]
-        if isinstance(msg, m.CameraInfo):     # once a second, with the mounts
-            tf = s.tf_out(stamp, [(self.base_frame, IMU_FRAME, IMU_MOUNT),
-                                  (self.base_frame, LIDAR_FRAME, LIDAR_MOUNT),
-                                  (self.base_frame, CAMERA_FRAME, self.camera_mount)])
-            return [(self.topic("camera_info"), s.camera_info_out(msg, CAMERA_FRAME), stamp),
-                    (self.topic("tf_static"), tf, stamp)]
+        if isinstance(msg, m.CameraInfo):
+            return [(self.topic("camera_info"), s.camera_info_out(msg, CAMERA_FRAME), stamp)]
         if isinstance(msg, m.PointCloud):
             return [(self.topic("points"), s.points_out(msg, LIDAR_FRAME, LIDAR_MOUNT), stamp)]
         if isinstance(msg, m.Odometry):

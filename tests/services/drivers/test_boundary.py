@@ -216,3 +216,45 @@ def test_the_base_holds_a_command_brakes_on_timeout_and_latches_the_estop(bounda
     with robot.arrived:                                     # commands pass again
         assert robot.arrived.wait_for(lambda: len(robot.commands) > n, 10)
     assert robot.commands[n][1] == pytest.approx(0.5) and robot.odom(t + tick)[1] == 0.5
+
+
+def test_a_bridge_started_after_a_latched_tf_static_still_gets_the_mounts():
+    """``/tf_static`` published once, transient local (zenoh-ext's advanced publisher with a
+    cache, as rmw_zenoh publishes it for robot_state_publisher), before the bridge starts."""
+    import zenoh.ext
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL,
+                              cwd=ROOT)
+    drivers = None
+    try:
+        with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
+            latched = zenoh.ext.declare_advanced_publisher(
+                bus.session, ros_key("/tf_static", "tf2_msgs/msg/TFMessage"),
+                cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True,
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None,
+                                                                    sporadic_heartbeat=None))
+            latched.put(tf("base_link", "imu_link", geometry.transform(SIDEWAYS, [0, 0, 0])),
+                        attachment=b.attachment(1, 0, bytes(16)))
+            imus: list[m.Imu] = []
+            bus.subscribe("sensors/imu", imus.append)
+            drivers = subprocess.Popen(RCA + ["drivers", "--connect", endpoint],
+                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                       text=True, cwd=ROOT)
+            read_until(drivers.stdout, "rca drivers: node /rca_drivers")
+            assert wait_until(lambda: "drivers" in bus.alive(0.5), 20)
+            robot = Robot(bus.session)
+            up = SIDEWAYS.T @ np.array([0.0, 0.0, 9.81])
+            try:
+                assert wait_until(lambda: robot.put("/imu/data", "sensor_msgs/msg/Imu",
+                                                    pamoja_imu(1_000, "imu_link", [0, 0, 0], up),
+                                                    1_000) or imus, 20)
+            finally:
+                robot.close()
+                latched.undeclare()
+            assert imus[0].linear_acceleration.as_array() == pytest.approx([0, 0, 9.81], abs=1e-6)
+    finally:
+        for p in (drivers, router):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=20)

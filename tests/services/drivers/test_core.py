@@ -270,3 +270,40 @@ def test_the_topics_are_remappable_and_checked():
     with pytest.raises(ValueError, match="not an absolute ROS topic name"):
         Ros2Settings(topics={"imu": "imu/data"})
     assert Mount(roll=math.pi / 2).matrix()[:3, :3] == pytest.approx(SIDEWAYS)
+
+
+def test_the_sim_as_a_ros2_robot_comes_back_through_the_bridge_as_it_was():
+    """The simulator's ROS 2 mode and the drivers bridge read one mapping table from its two
+    ends: what the sim's core made arrives on the stack's keys as it was, mounts and all."""
+    from services.sim.ros2 import SimRobot
+
+    sim = SimCore(lanes(), CFG, seed=0)
+    robot = SimRobot(sim.camera.base_from_camera)
+    bridge = core()
+    names = {t: n for n in ("image", "camera_info", "imu", "points", "odom", "tf_static")
+             for t in [robot.topic(n)]}
+    pairs = []
+    for _ in range(41):                       # 0.2 s: every kind, a camera frame among them
+        for msg in sim.step():
+            for topic, ros, _stamp in robot.samples(msg):
+                rostype = s.BY_NAME[names[topic]].rostype
+                back = bridge.on_sample(names[topic], cdr(ros, rostype))
+                if back is not None:
+                    pairs.append((msg, back))
+    kinds = {type(a).__name__ for a, _ in pairs}
+    assert kinds == {"Imu", "Odometry", "PointCloud", "CameraInfo", "Image"}, kinds
+    for sent, got in pairs:
+        assert got.header.stamp == sent.header.stamp
+        if isinstance(sent, m.Imu):
+            assert got.linear_acceleration.as_array() == pytest.approx(
+                sent.linear_acceleration.as_array(), abs=1e-9)
+            assert got.angular_velocity.as_array() == pytest.approx(
+                sent.angular_velocity.as_array(), abs=1e-9)
+        elif isinstance(sent, m.PointCloud):
+            assert np.allclose(got.points, sent.points, atol=1e-5)
+        elif isinstance(sent, m.Odometry):
+            assert got.pose == sent.pose and got.twist == sent.twist
+        elif isinstance(sent, m.CameraInfo):
+            assert PinholeCamera.from_info(got).same_as(PinholeCamera.from_info(sent))
+        else:
+            assert np.array_equal(got.to_rgb(), sent.to_rgb())
