@@ -5,8 +5,9 @@ asks for their liveliness tokens and the terrain's backend (as the operator: onl
 it may ask), and prints one row per service with its health: up, DOWN, or
 DEGRADED when its main output rate drops or its inputs stop advancing.  Errors
 count handler errors, bad payloads and refused ones (too large, stamped far
-ahead); below the table each service's refusals are named (``drivers: refused /imu/data
-3, rate off /imu/data 1``).  Exit status 1 when no service answers.
+ahead); below the table the rate of each key each service publishes (``drivers out:
+odom 50.0 Hz, sensors/imu 200.0 Hz``) and each service's refusals, by name (``drivers:
+refused /imu/data 3, rate off /imu/data 1``).  Exit status 1 when no service answers.
 """
 
 from __future__ import annotations
@@ -28,6 +29,15 @@ def complaints(stats: m.Stats | None) -> str:
         return ""
     return ", ".join(f"{k} {n}" for k, n in sorted(stats.counters.items())
                      if n and k.startswith(COMPLAINTS))
+
+
+def rates_out(stats: m.Stats | None) -> str:
+    """The rate of each key a service publishes, from its stamps (``sensors/imu 200.0 Hz,
+    odom 50.0 Hz``): what a driver is receiving; "" when nothing."""
+    if stats is None:
+        return ""
+    return ", ".join(f"{k} {ks.rate_hz:.1f} Hz" for k, ks in sorted(stats.keys.items())
+                     if ks.msgs_out and ks.rate_hz > 0)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -77,6 +87,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name:<11} {'yes' if name in alive else 'no':<6} {key:<18} "
               f"{f'{rate:.1f}' if rate else '-':>8} {p50:>7} {p99:>7} {errors:>6} {shm:>4}  "
               f"{monitor.health(name, alive)}")
+    for name in names:
+        out = rates_out(monitor.stats.get(name))
+        if out:
+            print(f"{name} out: {out}")
     for name in names:
         said = complaints(monitor.stats.get(name))
         if said:
