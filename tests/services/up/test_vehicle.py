@@ -15,7 +15,7 @@ from services.base.config import BaseSettings
 from services.ros2 import bridge as b
 from services.sim import scenario as scenarios
 from services.stack.closed_loop import drive
-from shared.comfort import session_pmi
+from shared.comfort import robust_pmi, session_pmi
 from tests.conftest import free_port, wait_until
 from tests.stack import Up, stack_pids
 
@@ -27,21 +27,38 @@ def endpoint():
     return f"tcp/127.0.0.1:{free_port()}"
 
 
+def _pmi_z(states) -> tuple[float, float]:
+    """(session PMI z, PMI95 z) of a run's vehicle states, as the evaluation computes them."""
+    stamps, z, wx, wy, wz = (np.array(c) for c in zip(*states))
+    gyro = np.column_stack([wx, wy, wz])
+    return session_pmi(stamps, z, gyro)["z"], robust_pmi(stamps, z, gyro)["z"]
+
+
 def test_the_vehicle_composition_drives_scene_5_through_ros2_alone(tmp_path, endpoint):
+    """Reached, no curb, and a ride like the native stack's: PMI95 z within 1.5 x of the
+    native stack's in lock-step.  The session PMI (a run's single worst moment) is printed,
+    not bounded: at real time one run in ten or so clips the gravel at the corner for a few
+    tens of ms, native or not (README), and that one event sets it."""
     summary = tmp_path / "summary.json"
+    states: list[tuple] = []
     with Up(tmp_path, endpoint, "--vehicle", "--backend", "rca", "--summary", str(summary),
             scene="scene5_gravel", timeout=240) as up:
+        up.watch.bus.subscribe("state", lambda s: states.append(
+            (s.header.stamp, s.linear_acceleration.z, s.angular_velocity.x,
+             s.angular_velocity.y, s.angular_velocity.z)))
         assert up.proc.wait(timeout=300) == 0, up.log()
     run = json.loads(summary.read_text())
     assert run["reached"] and not run["curb_contact"], run
-    assert "sim" in up.log() and "drivers up" in up.log() and "base up" in up.log()
+    log = up.log()
+    assert all(f"{name} up" in log for name in ("drivers", "base", "sim")), log
     # the native stack on the same scene, lock-step (deterministic): the reference ride
     native = drive(scenarios.load("scene5_gravel"), "rca", seed=0)
-    stamps, z, wx, wy, wz = (np.array(c) for c in zip(*native.imu))
-    reference = session_pmi(stamps, z, np.column_stack([wx, wy, wz]))["z"]
-    assert native.reached and run["session_pmi"]["z"] <= 1.5 * reference, (run, reference)
-    print(f"vehicle composition PMI z {run['session_pmi']['z']:.2f}, native lock-step "
-          f"{reference:.2f}, goal after {run['goal_time_s']:.1f} s")
+    assert native.reached
+    (session, robust), (ref_session, ref_robust) = _pmi_z(states), _pmi_z(native.imu)
+    assert robust <= 1.5 * ref_robust, (robust, ref_robust)
+    print(f"vehicle composition PMI z {run['session_pmi']['z']:.2f} (from the states "
+          f"{session:.2f}), PMI95 z {robust:.3f}; native lock-step {ref_session:.2f}, "
+          f"PMI95 z {ref_robust:.3f}; goal after {run['goal_time_s']:.1f} s")
 
 
 class RosCommands:
