@@ -37,8 +37,9 @@ def _pmi_z(states) -> tuple[float, float]:
 def test_the_vehicle_composition_drives_scene_5_through_ros2_alone(tmp_path, endpoint):
     """Reached, no curb, and a ride like the native stack's: PMI95 z within 1.5 x of the
     native stack's in lock-step.  The session PMI (a run's single worst moment) is printed,
-    not bounded: at real time one run in ten or so clips the gravel at the corner for a few
-    tens of ms, native or not (README), and that one event sets it."""
+    not bounded: at real time a run now and then has one moment that sets it far above the
+    rest, native or not (native rca up: 4.35 and 10.51 in 2 of 5 runs, asphalt under every
+    wheel; this composition: 3.31 in 1 of 16)."""
     summary = tmp_path / "summary.json"
     states: list[tuple] = []
     with Up(tmp_path, endpoint, "--vehicle", "--backend", "rca", "--summary", str(summary),
