@@ -298,7 +298,9 @@ class Bus:
                             limit: int | None = None, history: bool = False) -> None:
         dispatcher.add(inbox)
         put = dispatcher.put
-        fixed = limit if limit is not None else None if "*" in key else self.size_limit(key)
+        fixed = limit
+        if fixed is None and "*" not in key:
+            fixed = self.size_limit(key)
 
         def on_sample(sample) -> None:     # the Zenoh callback: size check, queue, return
             size = len(sample.payload)

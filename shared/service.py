@@ -108,12 +108,15 @@ def stop_on_signal(stop: threading.Event, service: str) -> Callable[[int, Any], 
 
 def run_service(service: str, make_node: Callable[[Bus, VehicleConfig], Node | None],
                 args: argparse.Namespace, *, mode: str | None = None,
-                default_listen: list[str] | None = None, identity: str | None = None) -> int:
+                default_listen: list[str] | None = None) -> int:
     """Open the bus, build the node, serve until SIGINT/SIGTERM, close everything.  The
     service is announced up (``health/<service>``) once its node is built and subscribed,
     so what waits for it (``rca up`` before it starts the sim) misses none of its input.
-    ``identity``: the certificate it connects with on the secure bus (default: its name)."""
+    On the secure bus it connects with its manifest's certificate (``rca camera`` as
+    ``drivers``), else its name's."""
     setup_logging(args.log_level)
+    from shared.manifest import services
+    identity = next((s.certificate for s in services() if s.name == service), None)
     try:
         cfg = config_from_args(args)
         if default_listen and not cfg.zenoh.listen:

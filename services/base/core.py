@@ -51,7 +51,7 @@ class BaseCore:
         self.now = now                            # the base's clock, ns (None: not yet)
         self._cmd = (0.0, 0.0)
         self._cmd_time: int | None = None         # when the command in force came
-        self.braking = True
+        self.braking = True                       # what a stop is: see _stop
         self.counters = {"cmd_refused": 0, "cmd_stale": 0, "cmd_clipped": 0, "cmd_in_estop": 0,
                          "cmd_timeouts": 0, "cmd_before_clock": 0, "estop_releases_refused": 0}
 
@@ -60,7 +60,8 @@ class BaseCore:
         return cls(cfg.section("base", BaseSettings), cfg.limits.estop_release_window)
 
     def _stop(self) -> None:
-        self._cmd, self._cmd_time = (0.0, 0.0), None
+        """No command in force: the motors get zero, braking."""
+        self._cmd, self._cmd_time, self.braking = (0.0, 0.0), None, True
 
     def output(self) -> MotorCommand:
         """What the motors get now."""
@@ -82,12 +83,10 @@ class BaseCore:
         if not (math.isfinite(v) and math.isfinite(w)):
             self.counters["cmd_refused"] += 1
             self._stop()
-            self.braking = True
             return self.output()
         if self.now - (msg.state_stamp or msg.header.stamp) > b.max_command_age * 1e9:
             self.counters["cmd_stale"] += 1       # the chain upstream is late: brake now
             self._stop()
-            self.braking = True
             return self.output()
         if abs(v) > b.max_speed or abs(w) > b.max_yaw_rate:
             self.counters["cmd_clipped"] += 1
@@ -105,7 +104,6 @@ class BaseCore:
             return None
         if self.estop.engaged != was:
             self._stop()
-            self.braking = True
             return self.output()
         return None
 
@@ -128,5 +126,4 @@ class BaseCore:
             if self._cmd_time is not None and self._cmd != (0.0, 0.0):
                 self.counters["cmd_timeouts"] += 1
             self._stop()
-            self.braking = True
         return self.output()

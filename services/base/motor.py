@@ -43,7 +43,6 @@ class FakeMotor(Motor):
                  clock: Callable[[], int] = time.time_ns):
         self.settings, self.period, self.clock = settings, 1.0 / rate_hz, clock
         self.v = self.w = 0.0
-        self.sent: list[MotorCommand] = []
         self._target = MotorCommand(0, 0.0, 0.0, True)
         self._last: int | None = None
         self._lock = threading.Lock()
@@ -75,7 +74,6 @@ class FakeMotor(Motor):
     def send(self, command: MotorCommand) -> None:
         with self._lock:
             self._target = command
-            self.sent.append(command)
 
     def close(self) -> None:
         self._stop.set()
@@ -127,5 +125,5 @@ def ros_command(command: MotorCommand, stamped: bool = True):
     if not stamped:
         return twist
     return t["geometry_msgs/msg/TwistStamped"](
-        header=t["std_msgs/msg/Header"](stamp=b._stamp(command.stamp), frame_id="base_link"),
+        header=t["std_msgs/msg/Header"](stamp=b.ros_time(command.stamp), frame_id="base_link"),
         twist=twist)

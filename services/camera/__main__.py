@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
               f"{camera.width}x{camera.height}", flush=True)
         return node
 
-    return run_service("camera", make, args, identity="drivers")
+    return run_service("camera", make, args)
 
 
 if __name__ == "__main__":

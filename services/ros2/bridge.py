@@ -100,14 +100,15 @@ def _types():
     return typestore().types
 
 
-def _stamp(ns: int):
+def ros_time(ns: int):
+    """``builtin_interfaces/msg/Time`` of a stamp in ns."""
     t = _types()
     return t["builtin_interfaces/msg/Time"](sec=int(ns // 1_000_000_000),
                                              nanosec=int(ns % 1_000_000_000))
 
 
 def _header(h: m.Header, frame: str | None = None):
-    return _types()["std_msgs/msg/Header"](stamp=_stamp(h.stamp), frame_id=frame or h.frame_id)
+    return _types()["std_msgs/msg/Header"](stamp=ros_time(h.stamp), frame_id=frame or h.frame_id)
 
 
 def _vector(v: m.Vector3):
@@ -142,7 +143,7 @@ def _grid(cm: m.Costmap, layer: np.ndarray):
     rows, cols = cost.shape
     data = np.where(np.isfinite(cost), np.clip(np.rint(cost * 100), 0, 100), -1).astype(np.int8)
     info = t["nav_msgs/msg/MapMetaData"](
-        map_load_time=_stamp(cm.header.stamp), resolution=float(cm.resolution), width=cols,
+        map_load_time=ros_time(cm.header.stamp), resolution=float(cm.resolution), width=cols,
         height=rows, origin=_pose(m.Pose(position=m.Vector3(x=cm.origin_x, y=cm.origin_y),
                                          orientation=m.Quaternion())))
     return t["nav_msgs/msg/OccupancyGrid"](header=_header(cm.header, "base_link"), info=info,
@@ -159,15 +160,21 @@ def odometry(od: m.Odometry):
                                                          covariance=zeros.copy()))
 
 
-def imu(msg: m.Imu):
+def imu(msg: m.Imu, frame: str | None = None, base_from: np.ndarray | None = None):
+    """``sensor_msgs/msg/Imu``, in its own ``frame`` (default the message's) mounted at
+    ``base_from`` (its 4x4 pose in base_link: the rates and forces are rotated into it)."""
     t = _types()
+    gyro, acc = msg.angular_velocity.as_array(), msg.linear_acceleration.as_array()
+    if base_from is not None:
+        r = base_from[:3, :3].T                      # base -> sensor
+        gyro, acc = r @ gyro, r @ acc
     unknown = np.zeros(9, np.float64)
     unknown[0] = -1.0                  # REP-145: no orientation estimate in this message
     return t["sensor_msgs/msg/Imu"](
-        header=_header(msg.header), orientation=_quaternion(m.Quaternion()),
-        orientation_covariance=unknown, angular_velocity=_vector(msg.angular_velocity),
+        header=_header(msg.header, frame), orientation=_quaternion(m.Quaternion()),
+        orientation_covariance=unknown, angular_velocity=_vector(m.Vector3.from_array(gyro)),
         angular_velocity_covariance=np.zeros(9, np.float64),
-        linear_acceleration=_vector(msg.linear_acceleration),
+        linear_acceleration=_vector(m.Vector3.from_array(acc)),
         linear_acceleration_covariance=np.zeros(9, np.float64))
 
 

@@ -28,8 +28,6 @@ from services.ros2 import bridge as b
 from shared import geometry
 from shared import messages as m
 
-#: REP-145: orientation covariance[0] = -1 says "no orientation in this message"
-NO_ORIENTATION = -1.0
 POINT_FIELD_FLOAT32 = 7          # sensor_msgs/msg/PointField.FLOAT32
 TF_DEPTH = 16                    # links followed from a frame towards the base frame
 
@@ -250,24 +248,12 @@ def _types():
 
 
 def _header(stamp: int, frame: str):
-    return _types()["std_msgs/msg/Header"](stamp=b._stamp(stamp), frame_id=frame)
+    return _types()["std_msgs/msg/Header"](stamp=b.ros_time(stamp), frame_id=frame)
 
 
 def imu_out(msg: m.Imu, frame: str, base_from: np.ndarray):
-    t = _types()
-    r = base_from[:3, :3].T                          # base -> sensor
-    gyro = r @ msg.angular_velocity.as_array()
-    acc = r @ msg.linear_acceleration.as_array()
-    unknown = np.zeros(9, np.float64)
-    unknown[0] = NO_ORIENTATION
-    vec = t["geometry_msgs/msg/Vector3"]
-    return t["sensor_msgs/msg/Imu"](
-        header=_header(msg.header.stamp, frame),
-        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=unknown, angular_velocity=vec(x=gyro[0], y=gyro[1], z=gyro[2]),
-        angular_velocity_covariance=np.zeros(9, np.float64),
-        linear_acceleration=vec(x=acc[0], y=acc[1], z=acc[2]),
-        linear_acceleration_covariance=np.zeros(9, np.float64))
+    """Our IMU sample as an IMU mounted at ``base_from`` in ``frame`` reads it."""
+    return b.imu(msg, frame, base_from)
 
 
 def image_out(msg: m.Image, frame: str):

@@ -61,7 +61,7 @@ from shared import geometry
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import VehicleConfig
-from shared.estop import EStopLatch  # noqa: F401 (the type of SimCore.estop)
+from shared.estop import EStopLatch
 from shared.wiring import Input
 
 G = 9.80665
