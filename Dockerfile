@@ -6,6 +6,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 
 COPY pyproject.toml README.md ./
 COPY shared ./shared
+COPY learning ./learning
 COPY services ./services
 COPY training ./training
 COPY evaluation ./evaluation

@@ -73,9 +73,9 @@ def feed(core, key: str, msg) -> m.AdaptedModel | None:
 def time_to_useful(messages: list, models: Path) -> None:
     import torch
 
+    from learning.adapt import HeadAdapter
     from services.terrain.contract import CostHead, load
     from shared.comfort import RIDE_FULL_SCALE
-    from training.adapt import HeadAdapter
 
     core = learner(models)
     exported, cpu0 = [], time.process_time()

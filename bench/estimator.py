@@ -16,9 +16,9 @@ import time
 import numpy as np
 
 from bench import pin_one_core
+from fixtures.ride import Ride
 from services.estimator.core import EstimatorCore
 from shared import messages as m
-from tests.fixtures.ride import Ride
 
 
 def main() -> int:

@@ -22,17 +22,18 @@ import numpy as np
 
 from services.terrain import contract
 from services.terrain.config import TerrainSettings
+from shared.inference import session_options
 
 BATCH = 10
 LEVELS = ("ORT_DISABLE_ALL", "ORT_ENABLE_BASIC", "ORT_ENABLE_EXTENDED", "ORT_ENABLE_ALL")
 
 
 def session(path: str, threads: int, level: str = "ORT_ENABLE_ALL", spinning: bool = False):
-    """The service's session (``contract.session_options``) at another optimisation level or
+    """The service's session (``session_options``) at another optimisation level or
     with onnxruntime's spinning threads."""
     import onnxruntime as ort
 
-    opts = contract.session_options(threads, spinning)
+    opts = session_options(threads, spinning)
     opts.graph_optimization_level = getattr(ort.GraphOptimizationLevel, level)
     return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
 

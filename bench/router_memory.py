@@ -47,7 +47,7 @@ def memory_mb(pid: int) -> tuple[float, float]:
 SENDER = """
 import sys, time, zenoh
 from shared.transport import zenoh_config
-from tests.conftest import loopback_config
+from fixtures.loopback import loopback_config
 cfg = loopback_config(connect=sys.argv[1], mode="client")
 cfg.zenoh.certs = sys.argv[2]
 session = zenoh.open(zenoh_config(cfg, "client", "viewer"))
@@ -87,8 +87,8 @@ class ChairSpeed:
     """The chair's mean speed over a phase, from the ground truth the viewer sees."""
 
     def __init__(self, endpoint: str, certs: str):
+        from fixtures.loopback import loopback_config
         from shared.bus import Bus
-        from tests.conftest import loopback_config
 
         cfg = loopback_config(connect=endpoint, mode="client")
         cfg.zenoh.certs = certs
@@ -116,8 +116,8 @@ def main() -> int:
     parser.add_argument("--with-stack", action="store_true",
                         help="the secure stack drives on the same router meanwhile")
     args = parser.parse_args()
+    from fixtures.loopback import free_port
     from shared import security
-    from tests.conftest import free_port
 
     size = args.size_mb << 20
     speeds: dict[str, float] = {}

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fixtures import onnx_models as onnx_builder
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.terrain.backends import make_backend
@@ -33,7 +34,6 @@ from shared import messages as m
 from shared.bus import Bus
 from shared.camera import PinholeCamera
 from shared.config import load_config
-from tests.fixtures import onnx_models as onnx_builder
 
 
 class PerPatchBackend(ModelBackend):

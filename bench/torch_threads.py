@@ -26,7 +26,7 @@ import sys
 CHILD = r"""
 import os, resource, sys, time
 import torch
-from training.nets import CostNet
+from learning.nets import CostNet
 
 torch.set_num_threads(2)
 torch.manual_seed(0)

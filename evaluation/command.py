@@ -16,7 +16,7 @@ import time
 from concurrent.futures import as_completed
 from pathlib import Path
 
-from training.cluster import RETRIES, ClusterError, executor
+from shared.parallel import RETRIES, ClusterError, executor
 
 QUICK_SCENE = "scene2_tactile"
 DEFAULT_CONFIG = "config/wheelchair.toml"

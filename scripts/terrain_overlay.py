@@ -15,6 +15,7 @@ import tempfile
 import cv2
 import numpy as np
 
+from fixtures import onnx_models as onnx_builder
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.terrain.backends import make_backend
@@ -23,7 +24,6 @@ from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import load_config
-from tests.fixtures import onnx_models as onnx_builder
 
 
 def colour(cost: np.ndarray) -> np.ndarray:

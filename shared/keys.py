@@ -25,7 +25,6 @@ PEOPLE_AND_DRIVERS = ("drivers", "user", "operator")
 IDENTITIES = tuple(dict.fromkeys(
     [s.certificate for s in services() if s.certificate] + list(PEOPLE_AND_DRIVERS)))
 OWN = "{service}"
-SENSORS = ("sim", "drivers")
 
 
 @dataclass(frozen=True)
@@ -38,12 +37,12 @@ class Topic:
     tools: tuple[str, ...] = ()
     request: type[m.Stamped] | None = None  # queryables only
     doc: str = ""
-    #: the identities (certificates) that may put the key or answer the queryable;
-    #: ``OWN``: each identity its own ``{service}`` key.  The router's access rules are
-    #: generated from this (``shared/security.py``).
-    writers: tuple[str, ...] = ()
-    #: queryables: the identities that may ask
-    askers: tuple[str, ...] = ()
+    #: the identities besides the services that may put the key or answer the queryable
+    #: (the user's goal): a service's rights come from what its core declares (see
+    #: :func:`writers`); ``OWN``: each identity its own ``{service}`` key
+    tool_writers: tuple[str, ...] = ()
+    #: queryables: the identities besides the services that may ask (see :func:`askers`)
+    tool_askers: tuple[str, ...] = ()
     #: large arrays: bounded by ``limits.max_bulk_bytes`` (else ``max_message_bytes``)
     bulk: bool = False
     #: the transport priority its publishers use: "real_time" (the estop and the commands
@@ -57,76 +56,86 @@ class Topic:
 TOPICS: tuple[Topic, ...] = (
     Topic("sensors/imu", m.Imu, "pub", 200,
           doc="raw gyro and accelerometer",
-          priority="data_high", writers=SENSORS),
+          priority="data_high"),
     Topic("sensors/camera/image", m.Image, "pub", 5,
           doc="1280x1024, raw or JPEG",
-          bulk=True, priority="data_high", writers=SENSORS),
+          bulk=True, priority="data_high"),
     Topic("sensors/camera/info", m.CameraInfo, "pub", 1, doc="K, distortion, camera-in-base extrinsics",
-          priority="data_high", writers=SENSORS),
+          priority="data_high"),
     Topic("sensors/points", m.PointCloud, "pub", 10, doc="3-D points for geometry",
-          bulk=True, priority="data_high", writers=SENSORS),
+          bulk=True, priority="data_high"),
     Topic("odom", m.Odometry, "pub", 50,
           doc="pose of base_link in odom",
-          priority="data_high", writers=SENSORS),
-    Topic("clock", m.Clock, "pub", 10, doc="simulation time",
-          writers=("sim",)),
+          priority="data_high"),
+    Topic("clock", m.Clock, "pub", 10, doc="simulation time"),
     Topic("sim/ground_truth", m.GroundTruth, "pub", 50,
-          doc="debug: true pose and terrain under the vehicle",
-          writers=("sim",)),
+          doc="debug: true pose and terrain under the vehicle"),
     Topic("state", m.VehicleState, "pub", 200,
           doc="s_t = [p, q, q_dot, p_ddot]",
-          priority="data_high", writers=("estimator",)),
+          priority="data_high"),
     Topic("state/spectrum", m.Spectrum, "pub", 200 / 128,
-          doc="amplitude spectra, 256-sample windows, stride 128",
-          writers=("estimator",)),
+          doc="amplitude spectra, 256-sample windows, stride 128"),
     Topic("comfort", m.Comfort, "pub", 2,
-          doc="PMI per axis, window and session",
-          writers=("estimator",)),
+          doc="PMI per axis, window and session"),
     Topic("terrain/costmap", m.Costmap, "pub", 5,
           doc="bird's-eye cost grid in base_link",
-          bulk=True, writers=("terrain",)),
+          bulk=True),
     Topic("terrain/image_cost", m.ImageCost, "pub", 5,
           doc="per-patch costs in image space",
-          bulk=True, writers=("terrain",)),
+          bulk=True),
     Topic("terrain/backend", m.BackendReply, "query", None, tools=('rca backend',),
-          request=m.BackendRequest, doc="get / set the backend, live",
-          writers=("terrain",), askers=("operator", "adapt")),
+          request=m.BackendRequest, doc="get / set the backend, live", tool_askers=("operator",)),
     Topic("terrain/infer", m.Costmap, "query", None, tools=('tools',),
           request=m.InferRequest, doc="image in, costmap out",
-          bulk=True, writers=("terrain",), askers=("operator",)),
+          bulk=True, tool_askers=("operator",)),
     Topic("goal", m.Goal, "pub", None,
           doc="goal point or heading",
-          sensor_time=False, writers=("user", "ros2")),
+          sensor_time=False, tool_writers=("user",)),
     Topic("estop", m.EStop, "pub", None,
           doc="emergency stop",
-          sensor_time=False, priority="real_time", writers=("user",)),
+          sensor_time=False, priority="real_time", tool_writers=("user",)),
     Topic("cmd_vel", m.TwistStamped, "pub", 20,
           doc="velocity command",
-          priority="real_time", writers=("planner",)),
-    Topic("planner/path", m.Path, "pub", 20, doc="chosen path",
-          writers=("planner",)),
+          priority="real_time"),
+    Topic("planner/path", m.Path, "pub", 20, doc="chosen path"),
     Topic("planner/status", m.PlannerStatus, "pub", 20,
-          doc="driving, stopped (with the reason), goal reached",
-          writers=("planner",)),
+          doc="driving, stopped (with the reason), goal reached"),
     Topic("base/estop", m.EStop, "query", None, tools=('rca estop',),
           request=m.EStopQuery, doc="the base's latched estop: engaged until the user releases it",
-          writers=("sim", "base"), askers=("planner", "user", "operator")),
+          tool_askers=("user", "operator")),
     Topic("recorder/control", m.RecorderReply, "query", None, tools=('rca record',),
-          request=m.RecorderRequest, doc="start, stop, status",
-          writers=("recorder",), askers=("operator",)),
+          request=m.RecorderRequest, doc="start, stop, status", tool_askers=("operator",)),
     Topic("adapt/model", m.AdaptedModel, "pub", None,
-          doc="a model learnt on the vehicle, handed to the terrain service",
-          writers=("adapt",)),
+          doc="a model learnt on the vehicle, handed to the terrain service"),
     Topic("adapt/control", m.AdaptReply, "query", None, tools=('rca adapt',),
-          request=m.AdaptRequest, doc="status, reset, save",
-          writers=("adapt",), askers=("operator",)),
+          request=m.AdaptRequest, doc="status, reset, save", tool_askers=("operator",)),
     Topic("health/{service}", None, "liveliness", None, tools=('rca status', 'rca up'),
           doc="liveliness token",
-          writers=(OWN,)),
+          tool_writers=(OWN,)),
     Topic("stats/{service}", m.Stats, "pub", 1, tools=('rca status', 'rca up'),
           doc="counters, drops, decode errors, latency",
-          sensor_time=False, writers=(OWN,)),
+          sensor_time=False, tool_writers=(OWN,)),
 )
+
+def writers(t: Topic) -> tuple[str, ...]:
+    """The identities that may put the key (or answer the queryable): each service whose
+    core declares it among its outputs (answers), and the table's ``tool_writers``.  The
+    router's access rules are generated from this (``shared/security.py``)."""
+    from shared.manifest import answers, outputs, services
+    declared = answers if t.kind == "query" else outputs
+    return tuple(dict.fromkeys([s.certificate for s in services()
+                                if s.certificate and t.name in declared(s)]
+                               + list(t.tool_writers)))
+
+
+def askers(t: Topic) -> tuple[str, ...]:
+    """The identities that may ask a queryable: each service that asks it (its core's asked
+    inputs, its node's declared asks), and the table's ``tool_askers``."""
+    from shared.manifest import asks, services
+    return tuple(dict.fromkeys([s.certificate for s in services()
+                                if s.certificate and t.name in asks(s)]
+                               + list(t.tool_askers)))
+
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 

@@ -1,22 +1,23 @@
 """The service manifest: each service of the stack declares itself once.
 
 A service is one folder ``services/<name>/`` whose ``service.py`` holds ``SERVICE``, a
-:class:`ServiceSpec`; :func:`services` finds them (importing only those small files, as
-the terrain backends are found).  Everything that lists the stack's services derives
+:class:`ServiceSpec`, declared as an ``rca.services`` entry point (pyproject.toml);
+:func:`services` finds them (importing only those small files), so this module, at the
+ground floor, imports nothing above it.  Everything that lists the stack's services derives
 from the specs: ``rca``'s service commands, ``rca up``'s processes and their start and
 stop order, the monitor's services and main keys, the bus identities, the config
-sections, and the key table's producer and consumer columns (with the cores' ``INPUTS``).
+sections, and the access rules and the key table's producer and consumer columns (with
+the cores' ``INPUTS``, ``OUTPUTS``, ``ANSWERS`` and asked inputs).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
-import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 
 def _always(_args: argparse.Namespace) -> list[str]:
@@ -32,12 +33,17 @@ class ServiceSpec:
     identity: str | None = None   # its certificate (default: the name); "" for none
     core: str | None = None       # "module:Class", the pure core: its INPUTS and OUTPUTS
     reads: tuple[str, ...] = ()   # keys a service without a core subscribes to
+    answers: tuple[str, ...] = ()  # queryables a service without a core answers
+    asks: tuple[str, ...] = ()    # queryables its node asks, besides its core's asked inputs
     section: tuple[str, str] | None = None   # its config table: (name, "module:Model")
     main_output: str | None = None   # the key whose rate says it works (rca up, status)
     #: the key that says so when it does not publish ``main_output`` at all (the sim as a
     #: ROS 2 robot: its sensors are on ROS, its ground truth on our keys)
     other_output: str | None = None
     watched: bool = False         # rca status lists it even while it is down
+    #: it brings the sensors in (the sim, the vehicle's drivers): ``rca up`` starts it once
+    #: every other service is up, so no service misses the first sensor message
+    source: bool = False
     order: int = 50               # rca up starts lower first and stops in reverse
     #: ``rca up``'s arguments after ``rca <command>`` (before the bus flags), or None
     #: when this run does not start it
@@ -52,18 +58,22 @@ class ServiceSpec:
         return self.name if self.identity is None else (self.identity or None)
 
 
+#: the entry-point group a package declares its services in (pyproject.toml)
+GROUP = "rca.services"
+
+
 @cache
 def services() -> tuple[ServiceSpec, ...]:
-    """Every ``services/<name>/service.py``'s ``SERVICE``, in start order."""
-    import services as package
+    """Every installed service's ``SERVICE`` (the ``rca.services`` entry points: each
+    ``services/<name>/service.py``), in start order."""
+    from importlib.metadata import entry_points
 
     found = []
-    for info in pkgutil.iter_modules(package.__path__):
-        if info.ispkg and importlib.util.find_spec(f"services.{info.name}.service"):
-            spec = importlib.import_module(f"services.{info.name}.service").SERVICE
-            if not isinstance(spec, ServiceSpec):
-                raise TypeError(f"services/{info.name}/service.py: SERVICE is not a ServiceSpec")
-            found.append(spec)
+    for point in entry_points(group=GROUP):
+        spec = point.load()
+        if not isinstance(spec, ServiceSpec):
+            raise TypeError(f"{point.value}: SERVICE is not a ServiceSpec")
+        found.append(spec)
     return tuple(sorted(found, key=lambda s: (s.order, s.name)))
 
 
@@ -85,14 +95,30 @@ def cores() -> dict[str, type]:
     return {s.name: load(s.core) for s in services() if s.core}
 
 
+def _cores(spec: ServiceSpec) -> list[Any]:
+    return [load(spec.core)] if spec.core else []
+
+
 def inputs(spec: ServiceSpec) -> tuple[str, ...]:
     """The keys a service reads: its core's inputs, or its declared ``reads``."""
-    return tuple(load(spec.core).INPUTS) if spec.core else spec.reads
+    if not spec.core:
+        return spec.reads
+    return tuple(dict.fromkeys(key for core in _cores(spec) for key in core.INPUTS))
 
 
 def outputs(spec: ServiceSpec) -> tuple[str, ...]:
-    """The keys a service's core puts or answers."""
-    if not spec.core:
-        return ()
-    core = load(spec.core)
-    return tuple(core.OUTPUTS) + tuple(getattr(core, "ANSWERS", {}))
+    """The keys a service's cores put."""
+    return tuple(dict.fromkeys(key for core in _cores(spec) for key in core.OUTPUTS))
+
+
+def answers(spec: ServiceSpec) -> tuple[str, ...]:
+    """The queryables a service answers: its cores' ``ANSWERS``, or its declared ones."""
+    return tuple(dict.fromkeys([key for core in _cores(spec)
+                                for key in getattr(core, "ANSWERS", {})] + list(spec.answers)))
+
+
+def asks(spec: ServiceSpec) -> tuple[str, ...]:
+    """The queryables a service asks: its cores' asked inputs (the base's estop state) and
+    its node's declared ``asks``."""
+    return tuple(dict.fromkeys([i.ask for core in _cores(spec) for i in core.INPUTS.values()
+                                if getattr(i, "ask", None)] + list(spec.asks)))

@@ -1,7 +1,8 @@
 """MCAP files of the stack: writing sessions, reading them back (also crashed ones), recovery.
 
 Each key is one channel (topic = the full key, message encoding ``msgpack``)
-with the JSON Schema of its message model.  A payload that fails to decode is
+with the JSON Schema of its message model.  Each file's ``rca.models`` metadata names the
+models that made its costmaps (model id -> backend), as the costmaps say.  A payload that fails to decode is
 still recorded, byte for byte, on a flagged channel of the same topic (channel
 metadata ``rca.invalid = true``, no schema).  ``log_time`` is the receive time
 (wall clock, ns), ``publish_time`` the header stamp (sensor time).
@@ -19,6 +20,7 @@ from pathlib import Path
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
+from shared import messages as m
 from shared.codec import DecodeError, decode
 from shared.keys import Keys, topic
 
@@ -56,6 +58,7 @@ class SessionWriter:
         self.invalid = 0
         self.first_log_time: int | None = None
         self.counts: dict[str, int] = {}
+        self.models: dict[str, str] = {}     # model id -> backend, in the order first served
 
     @property
     def bytes(self) -> int:
@@ -84,8 +87,10 @@ class SessionWriter:
             name = self.keys.name_of(key)
             model = topic(name).model
             if model is not None:
-                stamp = decode(model, payload, key).header.stamp
-                valid = True
+                msg = decode(model, payload, key)
+                stamp, valid = msg.header.stamp, True
+                if isinstance(msg, m.Costmap) and msg.model_id:
+                    self.models.setdefault(msg.model_id, msg.backend)
         except (KeyError, DecodeError):
             pass
         self.writer.add_message(self._channel(key, valid, model), log_time=log_time,
@@ -106,6 +111,7 @@ class SessionWriter:
 
     def close(self) -> None:
         try:
+            self.metadata("rca.models", self.models)
             self.writer.finish()
         finally:
             self._file.close()

@@ -3,41 +3,18 @@
 from __future__ import annotations
 
 import contextlib
-import itertools
 import os
-import socket
 import threading
 import time
 from pathlib import Path
-from typing import Literal
 
 import pytest
 
+from fixtures.loopback import free_port, loopback_config
 from shared import messages as m
 from shared.bus import Bus
-from shared.config import VehicleConfig, load_config
 
-#: each pytest-xdist worker hands out ports from its own slice of these, below Linux's
-#: ephemeral range (32768-60999): no other worker, and no outgoing connection, takes one; the
-#: process id picks where in its slice a run starts, so two runs side by side rarely meet
-PORTS, SLICE = range(20000, 32000), 1500
-_next_port = itertools.count(os.getpid() % SLICE)
-
-
-def free_port() -> int:
-    """A loopback port that no other test of this run is given (a port in use is skipped)."""
-    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
-    start = PORTS.start + (worker * SLICE) % len(PORTS)
-    for _ in range(SLICE):
-        port = start + next(_next_port) % SLICE
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return port
-    raise RuntimeError(f"no free port in {start}-{start + SLICE - 1}")
-
+__all__ = ["free_port", "loopback_config"]   # the tests take them from here
 
 #: files of figures the tests wrote (the fault suite's), named at the end of the run
 FIGURE_FILES = pytest.StashKey[set[str]]()
@@ -76,19 +53,6 @@ def run_lock(tmp_path_factory, name: str):
     with open(run_folder(tmp_path_factory) / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         yield
-
-
-def loopback_config(*, listen: str | None = None, connect: str | None = None,
-                    vehicle: str = "wheelchair", mode: Literal["peer", "client"] = "peer"
-                    ) -> VehicleConfig:
-    """Peers link directly (one side listens); ``mode="client"`` goes through a router."""
-    cfg = load_config(env={})
-    cfg.vehicle_id = vehicle
-    cfg.zenoh.mode = mode
-    cfg.zenoh.listen = [listen] if listen else []
-    cfg.zenoh.connect = [connect] if connect else []
-    assert cfg.zenoh.multicast_scouting is False
-    return cfg
 
 
 def wait_until(predicate, timeout: float = 5.0, period: float = 0.02) -> bool:

@@ -24,8 +24,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from learning.nets import SpectrumAutoencoder, TextureEncoder
 from training.common import batches, fit, flip, nt_xent, predict, seed_all
-from training.nets import SpectrumAutoencoder, TextureEncoder
 from training.settings import TrainSettings
 
 

@@ -1,4 +1,4 @@
-"""``rca export onnx``: trained networks to ONNX files under the terrain model contract
+"""``rca train export``: trained networks to ONNX files under the terrain model contract
 (docs/model-contract.md), with a parity check of onnxruntime against torch."""
 
 from __future__ import annotations

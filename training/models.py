@@ -9,9 +9,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from learning.nets import CostNet, SemanticNet
 from training.common import batches, fit, flip, seed_all
 from training.distributed import device_of, mean, world, wrap
-from training.nets import CostNet, SemanticNet
 from training.settings import TrainSettings
 
 

@@ -217,7 +217,7 @@ class Pipeline:
         sample), and ``d95``, the 95th percentile of the held-out camera patches' mean
         distance to their ``FAMILIARITY_K`` nearest in the bank: a confidence of 0.5 is as
         unfamiliar as the least familiar 5 % of held-out training patches."""
-        from training.nets import CostNet, Familiarity, orderless_pool
+        from learning.nets import CostNet, Familiarity, orderless_pool
 
         key = self.s.digest("dataset", "texture", "clusters", "costs", "model") + \
             f":familiarity:{FAMILIARITY_BANK}:{FAMILIARITY_K}"
@@ -343,8 +343,8 @@ class Pipeline:
                                          "metrics": metrics, "history": hist})
 
     def export(self, out_dir: str | Path) -> dict:
+        from learning.nets import CostNet, Familiarity, SemanticNet, ServedCost
         from training.export import contract_metadata, export
-        from training.nets import CostNet, Familiarity, SemanticNet, ServedCost
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -396,9 +396,9 @@ class Pipeline:
     def labels_export(self, out_dir: str | Path) -> dict:
         """``rca-labels.onnx``: the training labels as a model (``training/labels.py``), for
         labelling on the vehicle by the same formula; checked against this run's labels."""
+        from learning.nets import SpectrumAutoencoder
         from training.export import export
         from training.labels import Labeller
-        from training.nets import SpectrumAutoencoder
 
         c, costs = self.clusters(), self.costs()
         net = SpectrumAutoencoder(self.spectra_z.shape[1])

@@ -11,7 +11,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass, field, replace
 
-from training.dataset import DatasetSettings
+from learning.patches import DatasetSettings
 
 
 @dataclass

@@ -7,8 +7,8 @@ Pure: no Zenoh, no threads (torch and onnxruntime run on the caller's thread).  
   decoded, undistorted and held until the first ``state`` at or after its stamp gives
   its pose (the dataset build's ``pose_at``);
 - ``state/spectrum``: a felt window; it closes the horizon of the frames 15 s before it,
-  whose pairs (``training/pairing.py``) are labelled by ``rca-labels.onnx`` (training's
-  formula) and learnt (``training/adapt.py``: the head, with the model's own bank as
+  whose pairs (``learning/pairing.py``) are labelled by ``rca-labels.onnx`` (training's
+  formula) and learnt (``learning/adapt.py``: the head, with the model's own bank as
   replay memory) at ``steps_per_s`` steps per second of sensor time, the bounded rate;
 - when ``export_every_s`` has passed since the last model and something new was learnt,
   the model is written to ``models/<folder>/rca-<sha256[:12]>.onnx`` (named by its
@@ -65,7 +65,8 @@ class AdaptCore:
                  limits: Limits | None = None):
         import onnxruntime as ort
 
-        from services.terrain.contract import model_in, session_options
+        from services.terrain.contract import model_in
+        from shared.inference import session_options
         self.s, self.camera = settings, camera
         self.limits = limits or Limits()
         self.models_dir = Path(models_dir)
@@ -81,9 +82,9 @@ class AdaptCore:
 
     def reset(self) -> None:
         """Start over from the base model: nothing learnt, nothing waiting."""
-        from training.adapt import HeadAdapter
-        from training.dataset import DatasetSettings
-        from training.pairing import StreamingPairs
+        from learning.adapt import HeadAdapter
+        from learning.pairing import StreamingPairs
+        from learning.patches import DatasetSettings
 
         self.adapter = HeadAdapter(self.base, lr=self.s.lr, seed=self.s.seed)
         meta = self.adapter.metadata
@@ -170,7 +171,7 @@ class AdaptCore:
         return None
 
     def _start_over_in_time(self) -> None:
-        from training.pairing import StreamingPairs
+        from learning.pairing import StreamingPairs
         self.pairs = StreamingPairs(self.camera, self.pairs.settings)
         self._states.clear()
         self._frames.clear()

@@ -3,7 +3,7 @@
 from shared.manifest import ServiceSpec
 
 SERVICE = ServiceSpec(
-    name="drivers", module="services.drivers.__main__", order=65,
+    name="drivers", module="services.drivers.__main__", source=True, order=65,
     help="a robot's ROS 2 sensors in: camera, IMU, points, odometry, TF",
     core="services.drivers.core:DriversCore", main_output="sensors/imu",
     # on the vehicle's composition only: elsewhere the sim publishes the sensors

@@ -141,11 +141,12 @@ class RecorderCore:
         return self.bytes_written + (self.writer.bytes if self.writer else 0)
 
 
-def session_metadata(vehicle: str, config: dict, models: dict[str, str]) -> dict[str, str]:
+def session_metadata(vehicle: str, config: dict) -> dict[str, str]:
+    """``rca.session``: who recorded, with which code and config.  The models that served
+    are in each file's ``rca.models`` (:class:`shared.mcapio.SessionWriter`)."""
     from importlib.metadata import PackageNotFoundError, version
     try:
         ver = version("rca-nav")
     except PackageNotFoundError:
         ver = "unknown"
-    return {"vehicle": vehicle, "version": ver, "config": json.dumps(config),
-            "models": json.dumps(models)}
+    return {"vehicle": vehicle, "version": ver, "config": json.dumps(config)}

@@ -24,7 +24,7 @@ from collections import deque
 from services.recorder.config import RecorderSettings
 from services.recorder.core import RecorderCore, session_metadata
 from shared import messages as m
-from shared.bus import Bus, RequestError
+from shared.bus import Bus
 from shared.config import VehicleConfig
 from shared.keys import OWN, TOPICS
 from shared.logs import RateLimitedLog
@@ -95,14 +95,7 @@ class RecorderNode:
     def _start(self) -> None:
         if self.core.recording:
             return
-        models: dict[str, str] = {}
-        try:   # the terrain service says which models it serves
-            reply = self.bus.request("terrain/backend", m.BackendRequest(
-                header=m.Header(stamp=0)), timeout=0.5)
-            models = dict(reply.model_ids)
-        except RequestError:
-            pass
-        meta = session_metadata(self.cfg.vehicle_id, self.cfg.model_dump(mode="json"), models)
+        meta = session_metadata(self.cfg.vehicle_id, self.cfg.model_dump(mode="json"))
         with self._lock:
             path = self.core.start(meta)
             self.drops = {}

@@ -3,7 +3,7 @@
 from shared.manifest import ServiceSpec
 
 SERVICE = ServiceSpec(
-    name="sim", watched=True, module="services.sim.__main__", order=70,
+    name="sim", watched=True, module="services.sim.__main__", source=True, order=70,
     help="the simulated wheelchair: camera, IMU, odometry, points",
     core="services.sim.core:SimCore", main_output="sensors/imu",
     other_output="sim/ground_truth",

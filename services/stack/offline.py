@@ -30,8 +30,7 @@ def record(core: SimCore, path: str | Path, duration_s: float = 0.0, progress=No
                          f"(goals need a planner; record those with rca up --record)")
     cfg = core.cfg
     writer = SessionWriter(Path(path), cfg.vehicle_id)
-    writer.metadata("rca.session", {**session_metadata(cfg.vehicle_id, cfg.model_dump(mode="json"),
-                                                       {}),
+    writer.metadata("rca.session", {**session_metadata(cfg.vehicle_id, cfg.model_dump(mode="json")),
                                     "scenario": core.scenario.name, "seed": str(core.seed),
                                     "source": "rca sim --record"})
     def sink(key: str, msg: m.Message) -> None:

@@ -1,5 +1,5 @@
-"""``rca export foxglove IN OUT`` (and ``rca export onnx``, trained models): an MCAP the
-Foxglove app and rerun open as they are.
+"""``rca export foxglove IN OUT``: an MCAP the Foxglove app and rerun open as they are
+(trained networks go to ONNX with ``rca train export``).
 
 Well-known foxglove-sdk schemas where there is one: the camera as
 ``CompressedImage`` (JPEG) or ``RawImage``, costmaps as ``Grid``, poses
@@ -24,13 +24,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("input", nargs="+", help="recorded MCAP file(s)")
     p.add_argument("output")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT")
-    p = sub.add_parser("onnx", help="trained networks (rca train) to contract ONNX files")
-    p.add_argument("--data", required=True, help="the dataset they were trained on")
-    p.add_argument("--work", required=True, help="the training work folder")
-    p.add_argument("-o", "--out", required=True, help="folder for the ONNX models")
-    p.add_argument("--profile", default="paper")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--holdout", default="")
 
 
 class FoxgloveExporter:
@@ -78,32 +71,12 @@ def export_foxglove(inputs: list[str], output: str, overwrite: bool = False) -> 
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.format == "onnx":
-        return _run_onnx(args)
     try:
         n = export_foxglove(args.input, args.output, args.force)
     except (OSError, RuntimeError, ValueError) as exc:
         print(f"rca export: {exc}")
         return 1
     print(f"{args.output}: {n} messages in foxglove schemas")
-    return 0
-
-
-def _run_onnx(args: argparse.Namespace) -> int:
-    from training.commands.train import settings_of
-    from training.dataset import load
-    from training.export import ExportError
-    from training.pipeline import Pipeline
-    from training.sessions import DatasetError
-
-    try:
-        pipe = Pipeline(load(args.data), args.work, settings_of(args), "cpu", progress=True)
-        result = pipe.export(args.out)
-    except (DatasetError, ExportError, ValueError) as exc:
-        print(f"rca export: {exc}", file=sys.stderr)
-        return 2
-    for name, r in result.items():
-        print(f"{args.out}/{name}.onnx: {r['bytes']} bytes, parity {r['max_abs_diff']}")
     return 0
 
 

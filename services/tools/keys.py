@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from shared.keys import OWN, TOPICS, Keys, Topic, matches
+from shared.keys import OWN, TOPICS, Keys, Topic, askers, matches, writers
 from shared.manifest import inputs, services
 
 
@@ -16,7 +16,8 @@ def _rate(rate_hz: float | None) -> str:
 
 def producers(t: Topic) -> str:
     """Who puts the key (or answers it): its writers, the identities the router lets."""
-    return "every service" if t.writers == (OWN,) else " or ".join(t.writers)
+    who = writers(t)
+    return "every service" if who == (OWN,) else " or ".join(who)
 
 
 def consumers(t: Topic) -> str:
@@ -25,7 +26,7 @@ def consumers(t: Topic) -> str:
     tools the table names."""
     readers = [s.name for s in services() if t.kind == "pub"
                and any(matches(p, t.name) or matches(t.name, p) for p in inputs(s))]
-    return ", ".join(dict.fromkeys(readers + list(t.askers) + list(t.tools)))
+    return ", ".join(dict.fromkeys(readers + list(askers(t)) + list(t.tools)))
 
 
 def markdown_table(vehicle: str = "<v>") -> str:

@@ -7,9 +7,11 @@
 
 Starts a Zenoh router (or uses the one already listening on ``--router``):
 plain TCP on loopback for development, or with ``--secure DIR`` TLS with
-mutual authentication on ``tls/127.0.0.1:7448`` and the access rules of the key
-table, every service connecting with its own certificate (``rca certs init``).
-Then it starts estimator, terrain, planner, recorder (with ``--record``) and sim; sends
+mutual authentication on ``tls/127.0.0.1:7448`` and the access rules the services
+declare, every service connecting with its own certificate (``rca certs init``).
+Then it starts the services this run asks for in their manifests' ``order`` (the
+recorder first with ``--record``, then estimator, terrain, planner, and the sim or the
+vehicle's drivers last), each once the one before it is up; sends
 the scenario's goals one after the other as a user would; restarts a service
 that crashes (``--restarts`` times at most); prints one live status line.
 Ctrl-C, the last goal, ``--duration`` or ``--timeout`` stops everything in
@@ -152,18 +154,19 @@ class StackRun:
         self.inbox: queue.Queue = queue.Queue()
 
     def start(self, bus) -> bool:
-        """The router, then every service but the sim; the sim once they are all alive.  The
-        stack is up once the sim is alive too."""
+        """The router, then every service but the sources (the sim, the vehicle's drivers:
+        ``source`` in their manifests); the sources once the others are all alive, so none
+        misses the first sensor message.  The stack is up once the sources are alive too."""
+        from shared.manifest import service
+
         for name in WATCH + tuple(f"stats/{n}" for n in self.services):
             bus.subscribe(name, lambda msg, name=name: self.inbox.put((name, msg)))
-        first = [n for n in self.services if n != "sim"]
-        self.sup.start(*first)
-        if not self._wait_alive(bus, first):
-            return False
-        if "sim" in self.services:
-            self.sup.start("sim")
-            if not self._wait_alive(bus, ["sim"]):
-                return False
+        sources = [n for n in self.services if service(n).source]
+        for phase in ([n for n in self.services if n not in sources], sources):
+            if phase:
+                self.sup.start(*phase)
+                if not self._wait_alive(bus, phase):
+                    return False
         self.say("the stack is up" + (f"; recording into {self.args.record}"
                                       if self.args.record else ""))
         return True
@@ -230,8 +233,10 @@ class StackRun:
             self._on(name, msg, goal_pub)
             now = time.monotonic()
             if self.inbox.empty() or now - last_print > 0.5:
-                if any(e.startswith("planner exited") and "restarted" in e
-                       for e in self.sup.poll()):
+                planner = self.sup.children.get("planner")
+                before = planner.restarts if planner else 0
+                self.sup.poll()
+                if planner and planner.restarts > before:
                     self.user.planner_restarted()
                 if now - last_alive > 2.0:
                     alive, last_alive = set(bus.alive(0.3)), now

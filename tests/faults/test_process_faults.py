@@ -17,7 +17,7 @@ import zenoh
 from shared import messages as m
 from shared import security
 from shared.bus import Bus, RequestError
-from shared.mcapio import read
+from shared.mcapio import read, read_metadata
 from shared.transport import zenoh_config
 from tests.conftest import free_port, loopback_config, read_until, wait_until
 from tests.faults.conftest import path_length, xy
@@ -114,8 +114,8 @@ def test_strangers_on_the_secure_stack_cannot_drive_stop_or_forge(tmp_path, figu
     certs = tmp_path / "certs"
     security.init_certs(certs, sim=True)
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    with Up(tmp_path, endpoint, "--backend", "geometric", scene=SCENE,
-            certs=str(certs)) as up:
+    with Up(tmp_path, endpoint, "--backend", "geometric", "--record", str(tmp_path / "rec"),
+            scene=SCENE, certs=str(certs)) as up:
         viewer, truth = up.watch.bus, up.watch.truth      # the viewer: it may watch, no more
         cmd, estop = viewer.publisher("cmd_vel"), viewer.publisher("estop")
         health = viewer.session.liveliness().declare_token(viewer.keys.health("ghost"))
@@ -149,3 +149,6 @@ def test_strangers_on_the_secure_stack_cannot_drive_stop_or_forge(tmp_path, figu
         "plain TCP connected": plain_ok, "TLS without a certificate connected": anonymous_ok}
     assert max(speeds) <= 1.05          # the planner's own pace, never the stranger's 2 m/s
     assert "ghost" not in alive and not plain_ok and not anonymous_ok
+    # the recorder, as itself on the secure bus, names the model that served the session
+    [path] = (tmp_path / "rec").glob("*.mcap")
+    assert read_metadata(path)[0]["rca.models"] == {"geometric": "geometric"}

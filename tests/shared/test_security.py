@@ -12,12 +12,12 @@ import zenoh
 
 from shared import security
 from shared.bus import Bus
-from shared.keys import IDENTITIES, OWN, TOPICS
+from shared.keys import IDENTITIES, OWN, TOPICS, askers, writers
 from shared.transport import zenoh_config
 from tests.conftest import free_port, loopback_config, wait_until
 
 CLIENTS = [i for i in IDENTITIES if i != "router"]
-PUB_KEYS = [t.name for t in TOPICS if t.kind == "pub" and OWN not in t.writers]
+PUB_KEYS = [t.name for t in TOPICS if t.kind == "pub" and OWN not in t.tool_writers]
 QUERY_KEYS = [t.name for t in TOPICS if t.kind == "query"]
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -75,7 +75,7 @@ def _sync(sessions, heard, who: str) -> None:
 @pytest.mark.parametrize("name", PUB_KEYS)
 def test_only_the_writers_of_a_key_reach_its_subscribers(secure, name):
     _, sessions, heard = secure
-    writers = next(t.writers for t in TOPICS if t.name == name)
+    allowed = writers(next(t for t in TOPICS if t.name == name))
     key = f"rca/wheelchair/{name}"
     senders = [w for w in CLIENTS if w != "viewer"]   # the viewer would hear itself locally
     for who in senders:
@@ -83,7 +83,7 @@ def test_only_the_writers_of_a_key_reach_its_subscribers(secure, name):
     for who in senders:
         _sync(sessions, heard, who)
     arrived = {p.decode().removeprefix("from ") for k, p in heard if k == key}
-    assert arrived == {w for w in senders if w in writers}
+    assert arrived == {w for w in senders if w in allowed}
 
 
 def test_stats_only_under_ones_own_name(secure):
@@ -118,7 +118,7 @@ def test_only_the_askers_of_a_queryable_are_answered_and_only_by_its_writers(sec
         answerers.append(sessions[who].declare_queryable(
             key, lambda q, who=who: q.reply(key, who.encode())))
     try:
-        asker = t.askers[0]
+        asker = askers(t)[0]
         assert wait_until(lambda: any(r.ok is not None for r in sessions[asker].get(
             key, timeout=1.0)), 5)
         pending = {who: sessions[who].get(key, timeout=1.0,
@@ -131,7 +131,7 @@ def test_only_the_askers_of_a_queryable_are_answered_and_only_by_its_writers(sec
             q.undeclare()
     for who in CLIENTS:
         # a session's own queryable may answer it locally, without the router: not counted
-        expected = {w for w in t.writers if w in CLIENTS} if who in t.askers else set()
+        expected = {w for w in writers(t) if w in CLIENTS} if who in askers(t) else set()
         assert answered[who] - {who} == expected - {who}, who
 
 

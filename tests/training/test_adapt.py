@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from learning.adapt import HeadAdapter
 from services.sim.core import SimCore
 from services.terrain.backends import make_backend
 from services.terrain.config import TerrainSettings
@@ -16,7 +17,6 @@ from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.config import load_config
-from training.adapt import HeadAdapter
 from training.confidence import field
 
 pytestmark = pytest.mark.slow           # camera frames of two simulated grounds
@@ -74,7 +74,7 @@ def test_it_learns_new_ground_keeps_the_old_and_knows_the_new_one(tmp_path):
 
 def test_from_what_the_wheels_felt_it_learns_what_cobbles_cost():
     """The chain on a recorded drive over cobbles, a ground no training drive had: the
-    patches paired with the windows the wheels later felt (``training/pairing.py``, here
+    patches paired with the windows the wheels later felt (``learning/pairing.py``, here
     through the dataset build it equals), labelled by ``rca-labels.onnx``; learnt on the
     first two thirds of the drive, the model's cost on the last third's patches comes to
     the felt cost, from well above it, and asphalt's stays."""
@@ -83,9 +83,10 @@ def test_from_what_the_wheels_felt_it_learns_what_cobbles_cost():
 
     import onnxruntime as ort
 
+    from learning.patches import DatasetSettings
     from services.sim.scenario import Scenario
     from services.stack.offline import record
-    from training.dataset import DatasetSettings, build_session
+    from training.dataset import build_session
     from training.sessions import load_session
 
     sc = field({"terrain": "cobbles"})

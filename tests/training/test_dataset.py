@@ -6,10 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from shared import geometry
-from shared.camera import PinholeCamera
-from shared.config import load_config
-from training.dataset import (
+from learning.patches import (
     DatasetSettings,
     Drops,
     Footprint,
@@ -17,6 +14,9 @@ from training.dataset import (
     bev_patch,
     footprints,
 )
+from shared import geometry
+from shared.camera import PinholeCamera
+from shared.config import load_config
 
 
 @pytest.fixture

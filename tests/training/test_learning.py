@@ -61,10 +61,10 @@ def test_cluster_accuracy_matches_clusters_to_classes_one_to_one():
 
 
 def test_onnx_export_matches_torch_and_meets_the_contract(tmp_path):
+    from learning.nets import CostNet, ServedCost
     from services.terrain.contract import load
     from training.common import SPECTRUM_EPS
     from training.export import contract_metadata, export
-    from training.nets import CostNet, ServedCost
 
     torch.manual_seed(0)
     net = CostNet().eval()

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from learning.pairing import StreamingPairs
+from learning.patches import DatasetSettings
 from shared.spectra import windows_from_states
-from training.dataset import DatasetSettings, build_session
-from training.pairing import StreamingPairs
+from training.dataset import build_session
 from training.sessions import load_session
 
 pytestmark = pytest.mark.slow           # a 45 s drive, simulated and recorded (once a run)

@@ -176,7 +176,7 @@ def test_two_processes_with_ddp_train_what_one_process_does(trained, tmp_path):
 
     import torch
 
-    from training.nets import CostNet
+    from learning.nets import CostNet
 
     work = tmp_path / "work"
     shutil.copytree(trained / "work", work)          # the dataset, clusters and costs

@@ -22,7 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from training.cluster import ClusterError
+    from shared.parallel import ClusterError
     from training.dataset import build, load
     from training.sessions import DatasetError
     from training.settings import profile

@@ -2,6 +2,7 @@
 
     rca train all SESSIONS... -o models/ [--profile paper|quick] [--device auto]
     rca train clusters|costs|model|semantic|semantic_comfort --data DATASET --work WORK
+    rca train export --data DATASET --work WORK -o models/
 
 Any of them runs on several processes, GPUs or machines under ``torchrun``
 (DistributedDataParallel, ``training/distributed.py``):
@@ -40,6 +41,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         p.add_argument("--data", required=True, help="dataset folder (rca dataset build)")
         p.add_argument("--work", required=True, help="checkpoints of the steps")
         _common(p)
+    p = sub.add_parser("export", help="the trained networks to contract ONNX files")
+    p.add_argument("--data", required=True, help="the dataset they were trained on")
+    p.add_argument("--work", required=True, help="the training work folder")
+    p.add_argument("-o", "--out", required=True, help="folder for the ONNX models")
+    _common(p)
 
 
 def settings_of(args):
@@ -74,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
             return 0
         pipe = Pipeline(datasets.load(args.data), args.work, s, args.device,
                         not args.no_progress)
+        if args.step == "export":
+            for name, r in pipe.export(args.out).items():
+                print(f"{args.out}/{name}.onnx: {r['bytes']} bytes, parity {r['max_abs_diff']}")
+            return 0
         result = getattr(pipe, args.step)()
         if main:
             print(json.dumps(_finite(result["metrics"]), indent=1, default=float))

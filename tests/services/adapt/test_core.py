@@ -69,7 +69,7 @@ def test_a_drive_over_new_ground_teaches_the_served_cost_what_the_wheels_felt(mo
     def served_cost(model: Path, pooled: np.ndarray) -> float:
         import torch
 
-        from training.adapt import HeadAdapter
+        from learning.adapt import HeadAdapter
         with torch.no_grad():
             raw = HeadAdapter(model).head(torch.from_numpy(pooled)).numpy()
         return float(np.mean(np.clip(np.interp(raw, *ride) / RIDE_FULL_SCALE, 0, 1)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fixtures.ride import Ride
 from services.estimator.config import EstimatorSettings
 from services.estimator.core import EstimatorCore
 from shared import geometry
@@ -12,7 +13,6 @@ from shared import messages as m
 from shared.codec import encode
 from shared.config import ConfigError, load_config
 from shared.spectra import frequencies, windows_from_states
-from tests.fixtures.ride import Ride
 
 
 def run(core: EstimatorCore, messages) -> list[m.Message]:

@@ -14,13 +14,13 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from fixtures.ride import Ride
 from shared import messages as m
 from shared.bus import Bus
 from shared.codec import decode
 from shared.keys import topic
 from shared.spectra import windows_from_states
 from tests.conftest import loopback_config, wait_until
-from tests.fixtures.ride import Ride
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 

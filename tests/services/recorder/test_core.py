@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 
 import msgpack
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -91,6 +92,32 @@ def test_split_by_size(tmp_path):
     files = core.stop()
     assert len(files) > 2
     assert [r.data for r in read(files)] == [imu(i) for i in range(2000)]
+
+
+def costmap(i: int, backend: str, model_id: str) -> bytes:
+    return encode(m.Costmap(header=m.Header(stamp=10 ** 9 + i * 200_000_000, frame_id="base_link"),
+                            resolution=0.1, origin_x=0.0, origin_y=-1.0,
+                            cost=np.zeros((20, 20), np.float32), backend=backend,
+                            model_id=model_id))
+
+
+def test_each_file_names_the_models_that_made_its_costmaps(tmp_path):
+    """A swap mid-file names both models; the next file (a split) only the one serving."""
+    core = RecorderCore(RecorderSettings(), "wheelchair", str(tmp_path))
+    core.start({}, now_ns=0)
+    key = "rca/wheelchair/terrain/costmap"
+    for i, (backend, model_id) in enumerate([("geometric", "geometric")] * 3
+                                            + [("rca", "rca.onnx@0123456789ab")] * 3):
+        core.record(key, costmap(i, backend, model_id), log_time=i)
+    core.tick(int(2e9))
+    assert core.writer is not None
+    core.s = core.s.model_copy(update={"split_size_mb": 1e-6})   # the next message splits
+    core.record(key, costmap(7, "rca", "rca.onnx@0123456789ab"), log_time=7)
+    core.record(key, costmap(8, "rca", "rca.onnx@0123456789ab"), log_time=8)
+    first, second, *_ = core.stop()
+    assert read_metadata(first)[0]["rca.models"] == {"geometric": "geometric",
+                                                     "rca.onnx@0123456789ab": "rca"}
+    assert read_metadata(second)[0]["rca.models"] == {"rca.onnx@0123456789ab": "rca"}
 
 
 def test_an_unwritable_directory_is_reported(tmp_path):

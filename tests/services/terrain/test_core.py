@@ -8,6 +8,7 @@ import threading
 import numpy as np
 import pytest
 
+from fixtures import onnx_models as build
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from services.terrain.backends import make_backend
@@ -19,7 +20,6 @@ from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.comfort import RIDE_FULL_SCALE
 from shared.config import load_config
-from tests.fixtures import onnx_models as build
 
 CFG = load_config(env={})
 CAM = PinholeCamera.from_settings(CFG.camera)

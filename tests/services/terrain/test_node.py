@@ -11,10 +11,10 @@ import time
 import numpy as np
 import pytest
 
+from fixtures import onnx_models as build
 from shared import messages as m
 from shared.bus import Bus, RequestError
 from tests.conftest import loopback_config, wait_until
-from tests.fixtures import onnx_models as build
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
 

@@ -60,6 +60,10 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
                 "planner/status", "stats/terrain", "stats/planner"):
         assert key in keys, key
     assert got.complete
+    # the session names the models that made its costmaps, before and after the swap
+    served = read_metadata(path)[0]["rca.models"]
+    assert served["geometric"] == "geometric"
+    assert [b for i, b in served.items() if i.startswith("rca.onnx@")] == ["rca"], served
 
 
 def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resumes(

@@ -32,7 +32,7 @@ def test_eval_on_a_local_cluster_gives_the_pools_runs(tmp_path):
 def test_a_worker_without_the_files_is_named_before_any_work(tmp_path, monkeypatch):
     from distributed import Client, LocalCluster
 
-    from training.cluster import ClusterError, check_workers
+    from shared.parallel import ClusterError, check_workers
 
     monkeypatch.chdir(ROOT)
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from learning.patches import DatasetSettings, Drops, crop, footprints
 from shared.camera import PinholeCamera
-from training.dataset import DatasetSettings, Drops, crop, footprints
 
 
 @dataclass

@@ -7,7 +7,7 @@ head of 15 k weights trains in milliseconds per step on one core.  The pooled fe
 a patch come from the model itself (its graph's pooled tensor, read as an extra output).
 
 - **New ground**: pooled features of patches paired with the spectrum the wheels later felt
-  (``training/pairing.py``), each labelled by ``rca-labels.onnx`` (training's formula).
+  (``learning/pairing.py``), each labelled by ``rca-labels.onnx`` (training's formula).
 - **Not forgetting**: the model's own familiarity bank (2048 pooled training patches) is
   the replay memory, its targets the head's outputs before any update (distillation): a
   step fits the new labels and keeps the old outputs.
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from training.nets import CostNet
+from learning.nets import CostNet
 
 POOLED = "/Concat_1_output_0"      # the orderless pool of the trunk: the head's input
 BANK = "onnx::MatMul_144"          # the standardised bank, transposed (192 x n)
@@ -68,7 +68,7 @@ class HeadAdapter:
         import onnx
         import onnxruntime as ort
 
-        from services.terrain.contract import session_options
+        from shared.inference import session_options
 
         probe = onnx.ModelProto()
         probe.CopyFrom(self.model)
