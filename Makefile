@@ -19,14 +19,18 @@ demo: $(STAMP)
 	$(PY) -m services.cli up --scenario scene5_gravel --backend rca --timeout 300 \
 		--record sessions/demo --snapshot out/demo
 
-# the tests in sensor time on one worker per core (pytest-xdist; a file's tests on one worker, so
-# a module's fixture is built once), then the files that run the stack at real time (marked
-# realtime) one at a time, with the cores to themselves: their bounds are in wall time
+# two lanes side by side: the files that run the stack at real time (marked realtime) one at
+# a time, first in line for the CPU (their bounds are in wall time), and the tests in sensor
+# time on one worker per core (pytest-xdist; a file's tests on one worker, so a module's
+# fixture is built once) at the lowest priority, taking what the real-time stacks leave.
+# The sensor lane's output follows the real-time lane's.
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -n auto --dist loadfile -m "not realtime"; sensor=$$?; \
-		$(PY) -m pytest -m realtime; realtime=$$?; \
+	@log=$$(mktemp); \
+		nice -n 19 $(PY) -m pytest -n auto --dist loadfile -m "not realtime" >$$log 2>&1 & \
+		lane=$$!; $(PY) -m pytest -m realtime; realtime=$$?; \
+		wait $$lane; sensor=$$?; cat $$log; rm -f $$log; \
 		test $$sensor -eq 0 && test $$realtime -eq 0
 
 # the quick lane while you work: lint, types and the tests that start no stack and take

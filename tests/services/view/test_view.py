@@ -72,8 +72,12 @@ async def _session(port: int, publish, goals) -> dict:
             {"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(wanted)]}))
         got: dict[int, bytes] = {}
         while len(got) < len(wanted):
-            publish()
-            raw = await asyncio.wait_for(ws.recv(), 10.0)
+            publish()        # again after a quiet second: the first may beat the subscription
+            try:
+                raw = await asyncio.wait_for(ws.recv(), 1.0)
+            except TimeoutError:
+                assert loop.time() < deadline + 10, f"messages only on {sorted(got)}"
+                continue
             if isinstance(raw, bytes) and raw[0] == 0x01:          # message data
                 sub, _t = struct.unpack_from("<IQ", raw, 1)
                 got[sub] = raw[13:]
