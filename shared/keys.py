@@ -121,20 +121,21 @@ def writers(t: Topic) -> tuple[str, ...]:
     """The identities that may put the key (or answer the queryable): each service whose
     core declares it among its outputs (answers), and the table's ``tool_writers``.  The
     router's access rules are generated from this (``shared/security.py``)."""
-    from shared.manifest import answers, outputs, services
-    declared = answers if t.kind == "query" else outputs
-    return tuple(dict.fromkeys([s.certificate for s in services()
-                                if s.certificate and t.name in declared(s)]
-                               + list(t.tool_writers)))
+    from shared.manifest import answers, outputs
+    return _identities(t, answers if t.kind == "query" else outputs, t.tool_writers)
 
 
 def askers(t: Topic) -> tuple[str, ...]:
     """The identities that may ask a queryable: each service that asks it (its core's asked
     inputs, its node's declared asks), and the table's ``tool_askers``."""
-    from shared.manifest import asks, services
+    from shared.manifest import asks
+    return _identities(t, asks, t.tool_askers)
+
+
+def _identities(t: Topic, declared, tools: tuple[str, ...]) -> tuple[str, ...]:
+    from shared.manifest import services
     return tuple(dict.fromkeys([s.certificate for s in services()
-                                if s.certificate and t.name in asks(s)]
-                               + list(t.tool_askers)))
+                                if s.certificate and t.name in declared(s)] + list(tools)))
 
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
