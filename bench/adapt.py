@@ -131,15 +131,11 @@ def _learn_at_real_time(messages: list, models: str, ready, stop) -> None:
 
 
 def terrain_beside(messages: list, models: Path, frames: int) -> None:
-    from services.terrain.backends import make_backend
-    from services.terrain.config import TerrainSettings
-    from services.terrain.core import TerrainCore
-    from shared.camera import PinholeCamera
+    from services.stack.compose import make_core
     from shared.config import load_config
 
-    s = TerrainSettings(models={"rca": str(models / "rca.onnx")}, models_dir=str(models))
-    core = TerrainCore(s, PinholeCamera.from_settings(load_config(env={}).camera),
-                       make_backend("rca", s))
+    core = make_core("terrain", load_config(env={}), backend="rca",
+                     model_path=str(models / "rca.onnx"))
     images = [msg for key, msg in messages if key == "sensors/camera/image"]
 
     def measure() -> np.ndarray:

@@ -85,7 +85,7 @@ def main() -> int:
     finally:
         busy.kill()
         busy.wait()
-    print(f"bench/planner: {args.cycles} cycles, one core, {len(PlannerCore().paths)} paths, "
+    print(f"bench/planner: {args.cycles} cycles, one core, {len(PlannerCore().choice.paths)} paths, "
           f"8 x 8 m costmap at 0.1 m, 16 x 16 m memory, 40 x 40 m route memory at 0.2 m")
     for name, label in (("full", "control cycle (fuse + points + score + command)"),
                         ("scoring", "score + command alone"),

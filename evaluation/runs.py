@@ -11,8 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.sim.core import extend_trajectory, wheel_share
-from shared import geometry
+from services.stack.watch import RunWatch, watch_on, wheel_share
 from shared import messages as m
 from shared.comfort import ride_measures, session_pmi, vdv, weighted_rms
 
@@ -139,8 +138,10 @@ def by_terrain(imu: np.ndarray, terrain: list) -> dict[str, dict[str, float]]:
     return out
 
 
-def result_of(scene, backend: str, seed: int, transport: str, run) -> RunResult:
-    """Score one run (``closed_loop.Run`` or the same fields from the zenoh transport)."""
+def result_of(scene, backend: str, seed: int, transport: str, run: RunWatch) -> RunResult:
+    """Score one run (its watcher: ``services.stack.watch.RunWatch``, on the run's world)."""
+    if run.world is None:
+        raise ValueError("a run is scored on its world: RunWatch(world)")
     imu = np.asarray(run.imu, float).reshape(-1, 5)
     enough = len(imu) > 300
     pmi = session_pmi(imu[:, 0].astype(np.int64), imu[:, 1], imu[:, 2:5]) if enough \
@@ -160,8 +161,8 @@ def result_of(scene, backend: str, seed: int, transport: str, run) -> RunResult:
         pmi={a: float(pmi[a]) for a in AXES}, terrain_share=terrain_share(run.world,
                                                                            run.trajectory),
         peak_accel=round(accel, 3), peak_jerk=round(jerk, 3), status=run.status,
-        ride=ride, ride_by_terrain=by_terrain(imu, getattr(run, "terrain", [])),
-        wheel_share=wheel_share(run.world, getattr(run, "poses", [])),
+        ride=ride, ride_by_terrain=by_terrain(imu, run.terrain),
+        wheel_share=wheel_share(run.world, run.poses),
         trajectory=[(round(x, 3), round(y, 3)) for x, y in run.trajectory])
 
 
@@ -205,48 +206,6 @@ def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
     return result_of(scene, backend, seed, "lockstep", run)
 
 
-class _BusRun:
-    """What ``run_zenoh`` gathers from the bus: the fields of ``closed_loop.Run``."""
-
-    def __init__(self, world):
-        import threading
-
-        self.imu: list = []
-        self.commands: list = []
-        self.terrain: list = []
-        self.poses: list = []
-        self.trajectory: list = []
-        self.reached, self.curb_contacts, self.seconds, self.status = False, 0, 0.0, ""
-        self.world = world
-        self._lock = threading.Lock()     # the bus's subscriptions call from their threads
-
-    def watch(self, bus) -> None:
-        bus.subscribe("state", self.on_state)
-        bus.subscribe("sim/ground_truth", self.on_truth)
-        bus.subscribe("planner/status", self.on_status, keep=1)
-        bus.subscribe("cmd_vel", self.on_cmd)
-
-    def on_state(self, o) -> None:
-        with self._lock:
-            self.imu.append((o.header.stamp, o.linear_acceleration.z, o.angular_velocity.x,
-                             o.angular_velocity.y, o.angular_velocity.z))
-
-    def on_cmd(self, c) -> None:
-        with self._lock:
-            self.commands.append((c.header.stamp, c.twist.linear.x, c.twist.angular.z))
-
-    def on_truth(self, t) -> None:
-        with self._lock:
-            self.curb_contacts = t.curb_contacts      # the sim's own count, as lock-step's
-            self.terrain.append((t.header.stamp, t.terrain_class))
-            self.poses.append(geometry.planar(t.pose))
-            extend_trajectory(self.trajectory, t.pose.position.x, t.pose.position.y)
-            self.seconds = t.header.stamp * 1e-9
-
-    def on_status(self, st) -> None:
-        self.status = f"{st.state}: {st.reason}"
-
-
 def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
               scenario: str | None = None, speed: float = 1.0) -> RunResult:
     """The same run through the real processes: ``rca up`` on a router of its own, with the
@@ -265,7 +224,7 @@ def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    run = _BusRun(World(scene, seed))
+    run = RunWatch(World(scene, seed))
     model = cfg.section("terrain", TerrainSettings).models.get(backend)
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = Path(tmp) / "summary.json"
@@ -281,7 +240,7 @@ def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
             watch.zenoh.mode, watch.zenoh.connect = "client", [endpoint]
             try:
                 with Bus(watch, "eval", stats=False, wait_s=30, identity="viewer") as bus:
-                    run.watch(bus)
+                    watch_on(bus, run)
                     code = up.wait(timeout=limit_s / speed + 120)
             finally:
                 if up.poll() is None:

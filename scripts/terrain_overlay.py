@@ -18,11 +18,8 @@ import numpy as np
 from fixtures import onnx_models as onnx_builder
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
-from services.terrain.backends import make_backend
-from services.terrain.config import TerrainSettings
-from services.terrain.core import TerrainCore
+from services.stack.compose import make_core
 from shared import messages as m
-from shared.camera import PinholeCamera
 from shared.config import load_config
 
 
@@ -53,8 +50,7 @@ def main() -> None:
     model = args.model
     if args.backend == "rca" and model is None:
         model = onnx_builder.brightness_model(tempfile.mktemp(suffix=".onnx"), gain=4.0)
-    s = TerrainSettings(models={args.backend: model} if model else {})
-    core = TerrainCore(s, PinholeCamera.from_settings(cfg.camera), make_backend(args.backend, s))
+    core = make_core("terrain", cfg, backend=args.backend, model_path=model)
     assert points is not None, "the sim gave no point cloud in 40 steps"
     core.on_points(points)
     pixels = sim.render_now()

@@ -168,6 +168,14 @@ class VehicleConfig(Section):
         from_env = _apply_env(raw, model, env, prefix=f"RCA_{name.upper()}")
         return _validate(model, raw, self.source, from_env, prefix=name)
 
+    def updated(self, **sections: Mapping[str, Any]) -> VehicleConfig:
+        """A copy with these sections' values over this config's (a composition's own
+        settings: the learner's models folder, a drive's export interval)."""
+        merged = {name: dict(values) for name, values in self.sections.items()}
+        for name, values in sections.items():
+            merged[name] = {**merged.get(name, {}), **values}
+        return self.model_copy(update={"sections": merged}, deep=True)
+
 
 def _leaves(model: type[BaseModel], path: tuple[str, ...] = ()):
     for name, field in model.model_fields.items():

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from services.stack.watch import RunWatch, watch_on
 from shared.bus import Bus
 from tests.conftest import loopback_config, wait_until
 
@@ -69,17 +70,19 @@ def stack_pids(endpoint) -> dict[str, int]:
 
 
 class Watch:
-    """The test's own view of the bus (on the secure bus: as the ``viewer``)."""
+    """The test's own view of the bus (on the secure bus: as the ``viewer``): the run
+    watcher, keeping the costmaps, statuses, commands and ground truth it saw whole."""
 
     def __init__(self, endpoint, certs: str | None = None):
         cfg = loopback_config(connect=endpoint, mode="client")
         cfg.zenoh.certs = certs
         self.bus = Bus(cfg, "test-watch", stats=False, wait_s=20, identity="viewer")
-        self.costmaps, self.status, self.cmds, self.truth = [], [], [], []
-        self.bus.subscribe("terrain/costmap", self.costmaps.append)
-        self.bus.subscribe("planner/status", self.status.append)
-        self.bus.subscribe("cmd_vel", self.cmds.append)
-        self.bus.subscribe("sim/ground_truth", self.truth.append)
+        self.run = RunWatch(ride=False, keep=("terrain/costmap", "planner/status", "cmd_vel",
+                                              "sim/ground_truth"))
+        self.costmaps, self.status, self.cmds, self.truth = (
+            self.run.kept[k] for k in ("terrain/costmap", "planner/status", "cmd_vel",
+                                       "sim/ground_truth"))
+        watch_on(self.bus, self.run)
 
     def driving(self):
         return any(s.state == "driving" for s in self.status[-5:])

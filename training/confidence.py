@@ -18,14 +18,10 @@ import json
 import numpy as np
 
 from services.sim.calibrate import STRIPS
-from services.sim.core import SimCore
 from services.sim.scenario import Region, Scenario
 from services.sim.terrain import UNSEEN
-from services.terrain.backends import make_backend
-from services.terrain.config import TerrainSettings
-from services.terrain.core import TerrainCore
+from services.stack.compose import make_core
 from shared import messages as m
-from shared.camera import PinholeCamera
 from shared.config import VehicleConfig, load_config
 
 
@@ -39,9 +35,8 @@ def field(params: dict) -> Scenario:
 def patches(params: dict, cfg: VehicleConfig, model: str, frames: int, every_s: float = 1.5,
             seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(confidence, cost) of every patch of ``frames`` camera frames over one ground."""
-    s = TerrainSettings(models={"rca": model})
-    core = TerrainCore(s, PinholeCamera.from_settings(cfg.camera), make_backend("rca", s))
-    sim = SimCore(field(params), cfg, seed=seed)
+    core = make_core("terrain", cfg, backend="rca", model_path=model)
+    sim = make_core("sim", cfg, scenario=field(params), seed=seed)
     conf: list[np.ndarray] = []
     cost: list[np.ndarray] = []
     next_ns = int(2e9)                       # under way first

@@ -8,7 +8,8 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
   odometry frame (with the pose at the costmap's stamp), so ground seen a few
   metres back stays known after it leaves the camera's view.  Cells older than
   ``decay_time`` are forgotten (CMU's decayTime); unknown cells stay unknown.
-- **Obstacles from geometry, whatever the backend.**  Each cell's ground is its
+- **Obstacles from geometry, whatever the backend** (``services/planner/obstacles.py``,
+  each scan placed with the pose at its stamp).  Each cell's ground is its
   lowest return within ``decay_time`` (``on_points``); a step in it higher than
   ``max_step`` (a curb the chair cannot climb), or a return more than
   ``obstacle_height`` above the ground around it, blocks a cell.  A lawn whose
@@ -18,7 +19,8 @@ stamps it plans once and returns ``cmd_vel``, ``planner/path`` and
   memory of costs and obstacles that outlasts the local one; the local planner
   steers toward a carrot ``carrot_distance`` along it, so it leaves a dead end
   it has seen and takes a detour it cannot see the end of.
-- **Trajectory library** (after CMU's localPlanner / path_generator): arcs of 5
+- **Trajectory library** (``services/planner/paths.py``, after CMU's localPlanner /
+  path_generator): arcs of 5
   curvatures leaving at 25 headings from -90 to +90 degrees, and the route's
   next metres as one more candidate.  A path is scored on its wheels' tracks
   (``wheels``, ``margin`` to either side of each): the worst comfort cost under a
@@ -51,39 +53,18 @@ import numpy as np
 
 from services.planner.config import PlannerSettings
 from services.planner.grid import RollingGrid
+from services.planner.obstacles import ObstacleMap
+from services.planner.paths import PathChoice, to_odom
 from services.planner.route import Route, RouteMemory
 from shared import geometry
 from shared import messages as m
 from shared.comfort import RIDE_FULL_SCALE
 from shared.config import Limits, VehicleConfig
 from shared.estop import EStopLatch
-from shared.ground import around
 from shared.wiring import TIME_JUMP_NS, Input
 
 ESTOP_UNKNOWN = "estop state unknown"   # until the base answers base/estop
 POINTS_STALE = "points stale (the lidar went silent: no curb would be seen)"
-KEEP_TURN = math.radians(3)   # a kept path may point this much worse than the best
-SCALES = ((1.0, 1.0), (0.75, 1.0), (0.5, 1.0), (0.5, 0.6))   # (path scale, range) tried in turn
-
-
-def make_library(length: float, spacing: float = 0.1):
-    """(paths x points x 2) in base_link: arcs by initial heading and curvature."""
-    headings = np.radians(np.arange(-90, 90.1, 7.5))
-    curvatures = np.array([-0.6, -0.3, 0.0, 0.3, 0.6])
-    s = np.arange(1, int(round(length / spacing)) + 1) * spacing
-    paths, meta = [], []
-    for h in headings:
-        for k in curvatures:
-            if abs(k) < 1e-9:
-                x, y = s * np.cos(h), s * np.sin(h)
-            else:
-                x = (np.sin(h + k * s) - np.sin(h)) / k
-                y = (np.cos(h) - np.cos(h + k * s)) / k
-            paths.append(np.column_stack([x, y]))
-            meta.append((h, k))
-    return np.array(paths), np.array(meta)
-
-
 def _clip(v: float, limit: float) -> float:
     """``v`` within ±``limit`` (plain floats: this runs 20 times a cycle)."""
     return -limit if v < -limit else limit if v > limit else v
@@ -134,17 +115,8 @@ class PlannerCore:
         self.s = s = settings or PlannerSettings()
         self.limits = limits or Limits()
         self.cost = RollingGrid(s.memory_size, s.resolution)
-        self.obstacle = RollingGrid(s.memory_size, s.resolution)
-        self.ground = RollingGrid(s.memory_size, s.resolution)   # odom z of the lowest return
-        self.paths, self.path_meta = make_library(s.path_length)
-        half = s.vehicle_width / 2 + s.margin
-        self._lateral = np.arange(-half, half + 1e-9, s.resolution)
-        self._wheel_xy = np.array(s.wheels, np.float64).reshape(-1, 2)
-        side = np.union1d(np.arange(-s.margin, s.margin + 1e-9, s.resolution),
-                          [-s.margin, 0.0, s.margin])   # each wheel's point, the cells beside
-        self._track_xy = np.concatenate([self._wheel_xy + [0.0, d] for d in side])
-        self._half_track = float(np.abs(self._wheel_xy[:, 1]).max())
-        self._footprints: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self.obstacles = ObstacleMap(s)
+        self.choice = PathChoice(s, self.obstacles.blocked, self._track_cost)
         self._states: list[m.VehicleState] = []
         self._held_points: m.PointCloud | None = None   # a scan newer than every state
         self.state: m.VehicleState | None = None
@@ -164,7 +136,6 @@ class PlannerCore:
         self.route: Route | None = None
         self._goal_id = 0                    # which goal a route search was for
         self._next_route: int | None = None
-        self._last_end: tuple[float, float] | None = None   # odom end of last cycle's path
         self.counters = {"costmaps_refused": 0, "goals_refused": 0, "cycles": 0, "blocked": 0,
                          "stalled_cycles": 0, "routes": 0, "no_route": 0, "unfamiliar_cells": 0,
                          "estop_releases_refused": 0}
@@ -188,7 +159,7 @@ class PlannerCore:
         self._goal_id += 1
         self._best = (math.inf, None)        # closest to this goal so far, and when
         self._stalled_until = None
-        self.route, self._next_route, self._last_end = None, None, None
+        self.route, self._next_route, self.choice.last_end = None, None, None
 
     def on_estop(self, msg: m.EStop) -> list[m.Message]:
         """Engaged: stop at once (not at the next cycle), and say so; released: the next
@@ -247,7 +218,7 @@ class PlannerCore:
         rows, cols = np.nonzero(known)
         bx = cm.origin_x + (cols + 0.5) * cm.resolution
         by = cm.origin_y + (rows + 0.5) * cm.resolution
-        wx, wy = _to_odom(pose, bx, by)
+        wx, wy = to_odom(pose, bx, by)
         values = cost[rows, cols]
         if conf is not None:
             unfamiliar = conf[rows, cols] < self.s.min_confidence
@@ -296,53 +267,16 @@ class PlannerCore:
         p, q = pose
         world = pts @ geometry.quat_to_matrix(q).T + p
         self._recentre(float(p[0]), float(p[1]))
-        g = self.ground
-        r, c, inside = g.cells(world[:, 0], world[:, 1])
-        if not inside.any():
-            return
-        r, c, z = r[inside], c[inside], world[inside, 2]
-        # only the window the points cover (and the cells a step or the growth reaches)
-        r0, c0 = max(0, int(r.min()) - 2), max(0, int(c.min()) - 2)
-        r1, c1 = min(g.n, int(r.max()) + 3), min(g.n, int(c.max()) + 3)
-        h, w = r1 - r0, c1 - c0
-        cell = (r - r0) * w + (c - c0)
-        low = np.full(h * w, np.inf)
-        np.minimum.at(low, cell, z)
-        flat_top = np.full(h * w, -np.inf)
-        np.maximum.at(flat_top, cell, z)
-        seen = np.isfinite(low).reshape(h, w)
-        window = (slice(r0, r1), slice(c0, c1))
-        stamp = pc.header.stamp
-        fresh = (stamp - g.seen[window] <= int(self.s.decay_time * 1e9)) & (g.seen[window] > 0)
-        ground = np.where(fresh, g.value[window], np.nan)
-        ground = np.where(seen, np.fmin(ground, low.reshape(h, w)), ground)
-        g.value[window][seen] = ground[seen]
-        g.seen[window][seen] = stamp
-        low_around, high_around = around(ground)
-        with np.errstate(invalid="ignore"):     # NaN (no ground): no step, nothing tall
-            step = np.nan_to_num(np.fmax(high_around - ground, ground - low_around), nan=0.0)
-            tall = flat_top.reshape(h, w) - low_around > self.s.obstacle_height
-        blocked = (step > self.s.max_step) | tall
-        # grown by one cell, so that a path's samples cannot slip through a thin obstacle
-        grown = np.pad(blocked, 1)
-        blocked = np.max([grown[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
-        rows, cols = np.nonzero(seen)
-        wx, wy = g.centre_of(rows + r0, cols + c0)
-        flags = blocked[rows, cols]
-        self.obstacle.write(wx, wy, flags.astype(np.float32), stamp)
-        self.route_memory.add_obstacles(wx, wy, flags, stamp)
+        wx, wy, flags = self.obstacles.fuse(world, pc.header.stamp)
+        if len(flags):
+            self.route_memory.add_obstacles(wx, wy, flags, pc.header.stamp)
 
     def _recentre(self, x: float, y: float) -> None:
         """Every grid follows the chair together, so the local three share their origin and a
         point's cells are found once for all."""
         self.cost.recentre(x, y)
-        self.obstacle.recentre(x, y)
-        self.ground.recentre(x, y)
+        self.obstacles.recentre(x, y)
         self.route_memory.recentre(x, y)
-
-    def _blocked(self, fx, fy, stamp: int) -> np.ndarray:
-        """Whether each odom point is on an obstacle (unknown: free)."""
-        return self.obstacle.read(fx, fy, stamp, int(self.s.decay_time * 1e9), default=0.0) > 0.5
 
     def _track_cost(self, wx, wy, stamp: int) -> np.ndarray:
         """The cost of paths from their wheels' odom tracks (... x points x samples): at
@@ -428,21 +362,21 @@ class PlannerCore:
             goal_dir = (goal.heading or 0.0) - yaw     # a goal has a point or a heading
         goal_dir = math.atan2(math.sin(goal_dir), math.cos(goal_dir))
         comfort = s.comfort_weight * self._progress(stamp, distance)
-        choice = self._choose(x, y, yaw, stamp, goal_dir, distance, comfort)
+        choice = self.choice.choose(x, y, yaw, stamp, goal_dir, distance, comfort, self.route)
         if choice is None:
             self.counters["blocked"] += 1
-            self._last_end = None
+            self.choice.last_end = None
             msgs = self._stop(stamp, "every path is blocked", dt=dt)
             return msgs[:1] + [self._status(stamp, "stopped", "every path is blocked", distance)]
         path, mean_cost, free = choice
         if distance is not None and distance < s.final_approach:
-            path = self._approach(x, y, yaw, stamp, dx, dy) if goal.point is not None \
+            path = self.choice.approach(x, y, yaw, stamp, dx, dy) if goal.point is not None \
                 else None
             path = choice[0] if path is None else path
         v_cmd, w_cmd = self._pursue(path, mean_cost, distance)
         v = self.v.step(v_cmd, dt)
         w = self.w.step(w_cmd, dt)
-        odom_path = np.column_stack([*_to_odom((x, y, yaw), path[:, 0], path[:, 1]),
+        odom_path = np.column_stack([*to_odom((x, y, yaw), path[:, 0], path[:, 1]),
                                      np.zeros(len(path))])
         return [self._cmd(stamp, v, w),
                 m.Path(header=self._header(stamp, "odom"), poses=odom_path,
@@ -464,7 +398,7 @@ class PlannerCore:
             unknown_cost=s.route_unknown_cost, clearance=s.vehicle_width / 2 + s.margin,
             cost_decay_ns=int(s.route_cost_decay * 1e9),
             obstacle_decay_ns=int(s.route_obstacle_decay * 1e9), keep=self.route,
-            keep_margin=s.route_switch_margin, half_track=self._half_track)
+            keep_margin=s.route_switch_margin, half_track=self.choice.half_track)
         self.route_search(search, self._goal_id)
         return self.route
 
@@ -495,109 +429,6 @@ class PlannerCore:
         stalled = self._stalled_until is not None and stamp < self._stalled_until
         self._progress_scale = self.s.stall_comfort_scale if stalled else 1.0
         return self._progress_scale
-
-    def _choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight):
-        """The path to follow: (base-frame points, mean cost, free paths), or None."""
-        s = self.s
-        for scale, rng in SCALES:
-            pts = self.paths * scale
-            n_pts = max(2, int(pts.shape[1] * rng))
-            if distance is not None:     # no need to look past the goal
-                n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
-            pts = pts[:, :n_pts]
-            foot, wheels = self._footprint(scale)              # float32: the hot path
-            c, sn = math.cos(yaw), math.sin(yaw)
-            foot = foot[:, :n_pts]
-            fx = x + c * foot[..., 0] - sn * foot[..., 1]
-            fy = y + sn * foot[..., 0] + c * foot[..., 1]
-            free = ~self._blocked(fx, fy, stamp).any(axis=(1, 2))
-            if not free.any():
-                continue
-            wheels = wheels[:, :n_pts]
-            cost = self._track_cost(x + c * wheels[..., 0] - sn * wheels[..., 1],
-                                    y + sn * wheels[..., 0] + c * wheels[..., 1], stamp)
-            end = pts[:, -1]
-            end_dir = np.arctan2(end[:, 1], end[:, 0])
-            turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
-            score = comfort_weight * cost + s.dir_weight * turn
-            score[~free] = np.inf
-            best = int(np.argmin(score))
-            route = self._route_candidate(x, y, yaw, stamp, scale * rng * s.path_length)
-            if route is not None:
-                line, route_cost = route
-                if comfort_weight * route_cost <= score[best] + s.switch_margin:
-                    self._last_end = None
-                    return line, route_cost, int(free.sum()) + 1
-            ex, ey = _to_odom((x, y, yaw), end[:, 0], end[:, 1])
-            if self._last_end is not None:                # keep the line it is on: the path
-                near = np.hypot(ex - self._last_end[0], ey - self._last_end[1])   # ending
-                near[~free] = np.inf                      # where the last one did
-                keep = int(np.argmin(near))
-                if near[keep] < 0.3 and turn[keep] <= turn[best] + KEEP_TURN and \
-                        comfort_weight * (cost[keep] - cost[best]) <= s.switch_margin:
-                    best = keep                           # cost noise does not make it weave
-            self._last_end = (float(ex[best]), float(ey[best]))
-            return pts[best], float(cost[best]), int(free.sum())
-        return None
-
-    def _route_candidate(self, x, y, yaw, stamp, length: float):
-        """The route's next ``length`` metres in base_link with their wheels' cost, when its
-        swept footprint is free."""
-        if self.route is None:
-            return None
-        ahead = self.route.ahead(x, y, length)
-        c, sn = math.cos(yaw), math.sin(yaw)
-        dx, dy = ahead[:, 0] - x, ahead[:, 1] - y
-        line = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
-        if len(line) < 3 or np.hypot(*line[0]) > 0.5:      # the route starts elsewhere
-            return None
-        foot = self._sweep(line)
-        if self._blocked(*_to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp).any():
-            return None
-        wheels = self._wheels(line)
-        return line, float(self._track_cost(
-            *_to_odom((x, y, yaw), wheels[..., 0], wheels[..., 1]), stamp))
-
-    def _sweep(self, lines: np.ndarray) -> np.ndarray:
-        """The swept footprint of base-frame polylines (... x points x 2): ... x points x
-        lateral x 2."""
-        nrm = _normals(lines)
-        return lines[..., None, :] + nrm[..., None, :] * self._lateral[:, None]
-
-    def _wheels(self, lines: np.ndarray) -> np.ndarray:
-        """Each wheel's track on each point of base-frame polylines, base_link heading along
-        them (... x points x 2): ... x points x samples x 2, the samples each wheel's contact
-        point and the points ``margin`` to either side of it.  The tyre has a width and the
-        chair follows its path only so closely, so a wheel is not placed more exactly for
-        comfort than the footprint is for safety: a path whose wheel passes 5 cm from gravel
-        reads the gravel."""
-        nrm = _normals(lines)
-        tan = np.stack([nrm[..., 1], -nrm[..., 0]], axis=-1)
-        wx, wy = self._track_xy[:, :1], self._track_xy[:, 1:]
-        return lines[..., None, :] + tan[..., None, :] * wx + nrm[..., None, :] * wy
-
-    def _approach(self, x, y, yaw, stamp, dx, dy) -> np.ndarray | None:
-        """The last metre: straight at the goal (base frame points) when that line is free.
-        The path library's short paths no longer point at a goal off to the side."""
-        c, sn = math.cos(yaw), math.sin(yaw)
-        bx, by = c * dx + sn * dy, -sn * dx + c * dy
-        n = max(2, int(math.ceil(math.hypot(bx, by) / 0.1)) + 1)
-        t = np.linspace(0.0, 1.0, n)
-        line = np.column_stack([bx * t, by * t])
-        foot = self._sweep(line)
-        blocked = self._blocked(*_to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp)
-        return None if blocked.any() else line
-
-    def _footprint(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
-        """The swept footprint (paths x points x lateral x 2) and the wheels' contact points
-        (paths x points x wheels x 2) of every path at a scale, in base_link: built once,
-        they only move with the chair."""
-        found = self._footprints.get(scale)
-        if found is None:
-            pts = self.paths * scale
-            found = (self._sweep(pts).astype(np.float32), self._wheels(pts).astype(np.float32))
-            self._footprints[scale] = found
-        return found
 
     def _ride_speed(self, cost: float) -> float:
         """The speed law in ride units: a cost c rides c x RIDE_FULL_SCALE at ``ride_speed``,
@@ -648,17 +479,3 @@ class PlannerCore:
         return m.PlannerStatus(header=self._header(stamp, "odom"), state=state,
                                reason=reason, distance_to_goal=distance, free_paths=free,
                                costmap_stamp=self.last_costmap)
-
-
-def _normals(lines: np.ndarray) -> np.ndarray:
-    """Unit normals, to the left of travel, along base-frame polylines (... x points x 2)."""
-    d = np.gradient(lines, axis=-2)
-    nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-    return nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
-
-
-def _to_odom(pose, bx, by) -> tuple[np.ndarray, np.ndarray]:
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    bx, by = np.asarray(bx, float), np.asarray(by, float)
-    return x + c * bx - s * by, y + s * bx + c * by

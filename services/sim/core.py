@@ -112,35 +112,17 @@ class Chassis:
         return math.sqrt(sum(w.stiffness for w in self.wheels) / self.mass) / (2 * math.pi)
 
 
-def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float) -> None:
-    """A run's trajectory: a point wherever the chair has gone 5 cm from the last one (the
-    sim's own, and a watcher's on the bus from the ground truth, by the one rule)."""
-    if not trajectory or math.hypot(x - trajectory[-1][0], y - trajectory[-1][1]) > 0.05:
-        trajectory.append((x, y))
-
-
-def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, float]:
-    """Share of the ground-truth samples (x, y, yaw) with a wheel of the chair on
-    each terrain class (a sample counts for each class under any of its four wheels): a
-    castor on gravel counts though the chair's centre is on asphalt."""
-    p = np.asarray(poses, float).reshape(-1, 3)
-    if not len(p):
-        return {}
-    wheels = np.array([(w.x, w.y) for w in chassis.wheels])
-    c, s = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])
-    wx = p[:, :1] + c * wheels[:, 0] - s * wheels[:, 1]
-    wy = p[:, 1:2] + s * wheels[:, 0] + c * wheels[:, 1]
-    kinds = np.array([[world.classes[world.region_index(x, y)] for x, y in zip(xs, ys)]
-                      for xs, ys in zip(wx, wy)])
-    return {str(k): round(float(np.mean((kinds == k).any(axis=1))), 4)
-            for k in sorted(set(kinds.ravel()))}
-
-
 class SimCore:
     INPUTS = {"cmd_vel": Input("command"), "estop": Input("on_estop", urgent=True)}
     ANSWERS = {"base/estop": "estop_state"}
     OUTPUTS = ("sensors/imu", "sensors/camera/image", "sensors/camera/info", "sensors/points",
                "odom", "clock", "sim/ground_truth")
+
+    @classmethod
+    def from_config(cls, cfg: VehicleConfig, scenario: Scenario, seed: int = 0,
+                    jpeg_quality: int | None = None, render: bool = True) -> SimCore:
+        """The sim of ``scenario`` on the vehicle of ``cfg`` (as every core, from the config)."""
+        return cls(scenario, cfg, seed, jpeg_quality, render)
 
     def __init__(self, scenario: Scenario, cfg: VehicleConfig, seed: int = 0,
                  jpeg_quality: int | None = None, render: bool = True,
@@ -203,7 +185,6 @@ class SimCore:
         self.blocked = False
         self.counters = self.rules.counters         # the base's, and the sim's own
         self.counters["curb_contacts"] = 0
-        self.trajectory: list[tuple[float, float]] = [(x, y)]
 
     # --- commands -------------------------------------------------------------------------
 
@@ -332,7 +313,6 @@ class SimCore:
         self._rolled += (v - w * self._wy) * dt
         self._elevation = self._elevation_next
         self.v, self.w, self.x, self.y, self.yaw = v, w, x, y, yaw
-        extend_trajectory(self.trajectory, x, y)
 
     def _vertical(self, dt: float) -> None:
         ch = self.ch

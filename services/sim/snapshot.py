@@ -12,12 +12,15 @@ from services.sim.core import SimCore
 MAP_PX = 1200   # width of the map picture
 
 
-def drive_towards_goal(core: SimCore, seconds: float) -> None:
-    """Follow the scenario's route, else head straight for its first goal, for ``seconds``."""
+def drive_towards_goal(core: SimCore, seconds: float) -> list[tuple[float, float]]:
+    """Follow the scenario's route, else head straight for its first goal, for ``seconds``;
+    the trajectory it drove (by the run watcher's rule)."""
     import math
 
+    from services.stack.watch import extend_trajectory
     from shared import messages as m
 
+    trail = [(core.x, core.y)]
     for _ in range(int(seconds * 1e9 / core.dt_ns)):
         if not core.scenario.route and core.scenario.goals:
             gx, gy = core.scenario.goals[0]
@@ -28,9 +31,11 @@ def drive_towards_goal(core: SimCore, seconds: float) -> None:
                 linear=m.Vector3(x=0.8 * far * max(0.0, math.cos(err))),
                 angular=m.Vector3(z=max(-1.0, min(1.0, 1.5 * err))))))
         core.step()
+        extend_trajectory(trail, core.x, core.y)
+    return trail
 
 
-def top_down(core: SimCore, trajectories: dict[str, list] | None = None,
+def top_down(core: SimCore, trajectories: dict[str, list],
              colours: list | None = None) -> np.ndarray:
     """The map as a BGR picture, x to the right and y up, with region outlines and paths."""
     world = core.world
@@ -50,7 +55,7 @@ def top_down(core: SimCore, trajectories: dict[str, list] | None = None,
         cv2.putText(img, label, tuple(pts.min(axis=0) + [4, 14]), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                     (255, 255, 255), 1, cv2.LINE_AA)
     colours = colours or [(0, 0, 255), (255, 160, 0), (0, 200, 255), (255, 0, 255)]
-    for (_name, path), colour in zip((trajectories or {"run": core.trajectory}).items(), colours):
+    for (_name, path), colour in zip(trajectories.items(), colours):
         if len(path) > 1:
             cv2.polylines(img, [np.array([px(x, y) for x, y in path], np.int32)], False, colour,
                           2, cv2.LINE_AA)
@@ -64,10 +69,10 @@ def top_down(core: SimCore, trajectories: dict[str, list] | None = None,
 def write_snapshot(core: SimCore, out_dir: str, seconds: float = 0.0) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    drive_towards_goal(core, seconds)
+    trail = drive_towards_goal(core, seconds)
     name = core.scenario.name
     camera = out / f"{name}_camera.png"
     cv2.imwrite(str(camera), cv2.cvtColor(core.render_now(), cv2.COLOR_RGB2BGR))
     top = out / f"{name}_map.png"
-    cv2.imwrite(str(top), top_down(core))
+    cv2.imwrite(str(top), top_down(core, {"run": trail}))
     return [camera, top]

@@ -5,16 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from services.adapt.config import AdaptSettings
 from services.adapt.core import AdaptCore
-from services.estimator.core import EstimatorCore
-from services.sim.core import SimCore
 from services.sim.scenario import Scenario
-from services.terrain.backends import make_backend
-from services.terrain.config import TerrainSettings
+from services.stack.compose import LEARNING, build
 from services.terrain.core import TerrainCore
 from shared import messages as m
-from shared.camera import PinholeCamera
 from shared.config import VehicleConfig
 from shared.wiring import LockStep
 
@@ -42,14 +37,15 @@ def hand_over(adapt: AdaptCore, terrain: TerrainCore) -> None:
 def adaptation_drive(models: Path, scene: Scenario, cfg: VehicleConfig, seed: int = 0,
                      export_every_s: float = 10.0) -> Path:
     """One drive of ``scene``'s route in lock-step with the simulator, the estimator, the
-    terrain service and ``rca adapt`` (``[adapt]`` defaults but ``export_every_s``), from
+    terrain service and ``rca adapt`` (``cfg``'s ``[adapt]`` but ``export_every_s``), from
     ``models``' rca.onnx: the path of the last model the learner exported and served."""
-    cam = PinholeCamera.from_settings(cfg.camera)
-    s = TerrainSettings(models={"rca": str(models / "rca.onnx")}, models_dir=str(models))
-    terrain = TerrainCore(s, cam, make_backend("rca", s))
-    adapt = AdaptCore(AdaptSettings(export_every_s=export_every_s), models, cam)
-    sim = SimCore(scene, cfg, seed=seed)
-    loop = LockStep([sim, EstimatorCore.from_config(cfg), terrain, adapt])
+    cfg = cfg.updated(terrain={"models": {"rca": str(models / "rca.onnx")},
+                               "models_dir": str(models)},
+                      adapt={"export_every_s": export_every_s})
+    cores = build(LEARNING, cfg, sim={"scenario": scene, "seed": seed},
+                  terrain={"backend": "rca"})
+    sim, terrain, adapt = cores["sim"], cores["terrain"], cores["adapt"]
+    loop = LockStep(list(cores.values()))
     while not sim.route_done:
         loop.step(sim)
         hand_over(adapt, terrain)

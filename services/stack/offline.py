@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from services.estimator.core import EstimatorCore
 from services.recorder.core import session_metadata
 from services.sim.core import SimCore
+from services.stack.compose import make_core
 from shared import messages as m
 from shared.codec import encode
 from shared.mcapio import SessionWriter
@@ -37,7 +37,7 @@ def record(core: SimCore, path: str | Path, duration_s: float = 0.0, progress=No
         assert isinstance(msg, m.Stamped)        # every key the sim and estimator put is
         writer.add(writer.keys[key], encode(msg), msg.header.stamp)
 
-    loop = LockStep([core, EstimatorCore.from_config(cfg)], sink=sink)
+    loop = LockStep([core, make_core("estimator", cfg)], sink=sink)     # RECORDING
     next_tick = 1e9
     try:
         while not core.route_done and not (duration_s and core.t_ns >= duration_s * 1e9):

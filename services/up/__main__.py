@@ -291,11 +291,11 @@ class StackRun:
             print(f"    replay it:         rca replay {rec.path}")
             print(f"    open in Foxglove:  rca export foxglove {rec.path} "
                   f"{Path(rec.path).with_suffix('')}_foxglove.mcap")
-        if self.scene is not None and self.monitor.poses:
-            from services.sim.core import wheel_share
+        if self.scene is not None and self.monitor.run.poses:
             from services.sim.world import World
+            from services.stack.watch import wheel_share
 
-            share = wheel_share(World(self.scene), self.monitor.poses)
+            share = wheel_share(World(self.scene), self.monitor.run.poses)
             print("  a wheel on, of the time: "
                   + ", ".join(f"{k} {v:.1%}" for k, v in share.items()))
         if snapshot and self.scene is not None:
@@ -307,7 +307,7 @@ class StackRun:
             out.mkdir(parents=True, exist_ok=True)
             picture = out / f"{self.scene.name}_{self.args.backend}.png"
             cv2.imwrite(str(picture), top_down(SimCore(self.scene, self.cfg, render=False),
-                                               {self.args.backend: self.monitor.trajectory}))
+                                               {self.args.backend: self.monitor.run.trajectory}))
             print(f"  picture of the run: {picture}")
         restarts = {n: c.restarts for n, c in self.sup.children.items() if c.restarts}
         if restarts:

@@ -1,8 +1,9 @@
 """What ``rca up`` and ``rca status`` show: a pure core fed the stack's messages.
 
 It keeps the newest stats per service, the terrain's backend and rate, the ride
-comfort, where the chair is and how far its goal is; ``line()`` is the one-line
-live status, ``summary()`` the end of a run.
+comfort, and the run itself (where the chair is and has been: the run watcher,
+``services.stack.watch``, without the ride's samples); ``line()`` is the one-line live
+status, ``summary()`` the end of a run.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from shared import geometry
+from services.stack.watch import RunWatch
 from shared import messages as m
 from shared.keys import topic
 from shared.manifest import services
@@ -35,11 +36,8 @@ class StackMonitor:
     first_costmap: int | None = None
     last_costmap: int | None = None
     comfort: m.Comfort | None = None
-    truth: m.GroundTruth | None = None
     status: m.PlannerStatus | None = None
-    trajectory: list = field(default_factory=list)
-    poses: list = field(default_factory=list)       # (x, y, yaw) of every ground truth
-    curb: bool = False
+    run: RunWatch = field(default_factory=lambda: RunWatch(ride=False))
     now: int = 0                       # newest sensor stamp seen, ns
     stops: list = field(default_factory=list)   # [reason, start s, duration s] per stop
     starting: list = field(default_factory=list)   # the same, before the chair first drove
@@ -73,13 +71,15 @@ class StackMonitor:
         elif isinstance(msg, m.Comfort):
             self.comfort = msg
         elif isinstance(msg, m.GroundTruth):
-            self.truth = msg
-            self.curb |= msg.curb_contacts > 0 or msg.blocked
-            self.trajectory.append((msg.pose.position.x, msg.pose.position.y))
-            self.poses.append(geometry.planar(msg.pose))
+            self.run.on_truth(msg)
         elif isinstance(msg, m.PlannerStatus):
             self._stop_episode(msg)
             self.status = msg
+            self.run.on_status(msg)
+
+    @property
+    def curb(self) -> bool:
+        return self.run.touched
 
     def _stop_episode(self, st: m.PlannerStatus) -> None:
         """A stop lasts from its first ``stopped`` status to the next status that is not
@@ -161,8 +161,8 @@ class StackMonitor:
         if self.comfort:
             w = self.comfort.window
             parts.append(f"PMI z {w.z:.2f} roll {w.roll:.2f} pitch {w.pitch:.2f}")
-        if goal and self.truth:
-            p = self.truth.pose.position
+        if goal and self.run.truth:
+            p = self.run.truth.pose.position
             parts.append(f"goal {math.hypot(goal[0] - p.x, goal[1] - p.y):.1f} m")
         if self.status:
             parts.append(self.status.state)

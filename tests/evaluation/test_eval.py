@@ -11,8 +11,8 @@ from evaluation.statistics import paired, summarise, targets
 from evaluation.study import spearman_table
 from services.cli import main
 from services.sim import scenario as scenarios
-from services.sim.core import wheel_share
 from services.stack.closed_loop import drive
+from services.stack.watch import wheel_share
 from services.terrain.backends import backend_names
 from shared import messages as m
 from shared.codec import decode
@@ -204,23 +204,19 @@ def test_a_wheel_on_gravel_counts_though_the_chair_centre_is_on_asphalt():
     assert wheel_share(world, [(5.0, 1.5, np.pi / 2)]) == {"asphalt": 1.0}
 
 
-def test_the_bus_watcher_takes_curb_contacts_and_the_trajectory_as_lock_step_does():
+def test_the_run_watcher_takes_curb_contacts_from_the_sims_count_and_a_point_per_5_cm():
     """A contact shorter than the ground truth's period (200 Hz sim, 50 Hz truth) is in the
     sim's count, which the truth carries; reading ``blocked`` at 50 Hz would miss it."""
-    from evaluation.runs import _BusRun
-    from services.sim.core import extend_trajectory
+    from services.stack.watch import RunWatch
 
     def truth(stamp: int, x: float, contacts: int) -> m.GroundTruth:
         return m.GroundTruth(header=m.Header(stamp=stamp, frame_id="odom"),
                              pose=m.Pose(position=m.Vector3(x=x), orientation=m.Quaternion()),
                              terrain_class="asphalt", region="", curb_contacts=contacts)
 
-    watched = _BusRun(world=None)
+    watched = RunWatch()
     xs = [0.0, 0.02, 0.04, 0.06, 0.2]
     for i, x in enumerate(xs):
         watched.on_truth(truth(i * 20_000_000, x, 0 if i < 2 else 1))   # never ``blocked``
-    assert watched.curb_contacts == 1
-    expected: list = []
-    for x in xs:
-        extend_trajectory(expected, x, 0.0)
-    assert watched.trajectory == expected == [(0.0, 0.0), (0.06, 0.0), (0.2, 0.0)]
+    assert watched.curb_contacts == 1 and watched.touched
+    assert watched.trajectory == [(0.0, 0.0), (0.06, 0.0), (0.2, 0.0)]

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from services.stack.watch import RunWatch, watch_on
 from shared import messages as m
 from shared.bus import Bus
 from tests.conftest import FIGURE_FILES, free_port, loopback_config, run_folder, run_lock, wait_until
@@ -27,7 +28,9 @@ FIGURES: dict[str, dict] = {}
 
 
 class Eyes:
-    """The test's view of the stack: every watched message with its wall receive time."""
+    """The test's view of the stack, and its hands (goals, the estop): the run watcher,
+    keeping every watched message whole, with the wall time each arrived (a fault's
+    recovery is timed on the wall clock)."""
 
     KEYS = ("sim/ground_truth", "planner/status", "terrain/costmap", "state", "cmd_vel",
             "stats/*")
@@ -35,20 +38,25 @@ class Eyes:
     def __init__(self, endpoint: str):
         self.bus = Bus(loopback_config(connect=endpoint, mode="client"), "test-eyes",
                        stats=False, wait_s=20)
-        self.seen: dict[str, list[tuple[float, m.Message]]] = {k: [] for k in self.KEYS}
+        self.run = RunWatch(ride=False, keep=self.KEYS)
+        self.arrived: dict[str, list[float]] = {k: [] for k in self.KEYS}
         self.lock = threading.Lock()
-        for key in self.KEYS:
-            self.bus.subscribe(key, lambda msg, key=key: self._on(key, msg))
+        watch_on(self.bus, self.run, deliver=self._on)
         self.goal = self.bus.publisher("goal", block=True)
         self.estop_pub = self.bus.publisher("estop", block=True)
 
-    def _on(self, key: str, msg: m.Message) -> None:
+    def _on(self, key: str, handler, msg: m.Message) -> None:
         with self.lock:
-            self.seen[key].append((time.monotonic(), msg))
+            self.arrived[key].append(time.monotonic())
+            handler(msg)
+
+    def timed(self, key: str) -> list[tuple[float, m.Message]]:
+        """(wall arrival time, message) of every message on ``key``."""
+        with self.lock:
+            return list(zip(self.arrived[key], self.run.kept[key]))
 
     def msgs(self, key: str, since: float = 0.0) -> list[m.Message]:
-        with self.lock:
-            return [msg for t, msg in self.seen[key] if t >= since]
+        return [msg for t, msg in self.timed(key) if t >= since]
 
     def stats(self, service: str) -> m.Stats | None:
         mine = [s for s in self.msgs("stats/*") if s.service == service]

@@ -68,7 +68,7 @@ def test_an_estop_after_a_junk_flood_on_goal_is_taken_at_once(stack, figures):
     stamp, t0 = eyes.now(), time.monotonic()
     eyes.estop(True)
     assert wait_until(lambda: _status_reason(eyes, "estop engaged", t0), 5)
-    ack = min(t for t, s in eyes.seen["planner/status"] if t >= t0 and s.reason == "estop engaged")
+    ack = min(t for t, s in eyes.timed("planner/status") if t >= t0 and s.reason == "estop engaged")
     rest_s, metres = eyes.at_rest_after(stamp)
     figures["estop after a 2 s junk flood on goal"] = {
         "junk messages": sent, "junk bytes each": len(junk), "speed m/s": round(speed, 2),
@@ -171,7 +171,7 @@ def _flood(eyes, name: str, payload: bytes, seconds: float, per_truth: int = 0) 
     of the sim's ground truth (50 Hz: 20 is 1 kHz), or as fast as it goes (0)."""
     raw = _raw(eyes, name)
     t0, sent = time.monotonic(), 0
-    truth = eyes.seen["sim/ground_truth"]
+    truth = eyes.run.kept["sim/ground_truth"]      # grows as the truth comes
     while sent == 0 or time.monotonic() - t0 < seconds:
         seen = len(truth)
         for _ in range(per_truth or 1):

@@ -376,8 +376,8 @@ def test_a_scan_is_placed_with_the_pose_at_its_own_stamp():
     core.on_state(state(0, 0.0))
     core.on_points(m.PointCloud(header=m.Header(stamp=scan_stamp),
                                 points=body.astype(np.float32)))
-    assert not np.isfinite(core.ground.value).any()      # held: no state at its stamp yet
+    assert not np.isfinite(core.obstacles.ground.value).any()      # held: no state at its stamp yet
     core.on_state(state(40_000_000, pitch))
-    ground = core.ground.value[np.isfinite(core.ground.value)]
+    ground = core.obstacles.ground.value[np.isfinite(core.obstacles.ground.value)]
     assert ground.size > 1000 and np.abs(ground).max() < 0.005
-    assert not (core.obstacle.value == 1.0).any()
+    assert not (core.obstacles.obstacle.value == 1.0).any()

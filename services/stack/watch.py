@@ -1,0 +1,118 @@
+"""The run watcher: what one run of the stack did, as its messages tell it.
+
+:class:`RunWatch` is a core with inputs and no outputs: the keys it watches.  The
+lock-step loop feeds it as one of its cores (``services.stack.closed_loop``), and on the bus
+a :class:`~shared.wiring.CoreNode` does (``watch_on``): ``rca eval`` on both transports,
+``rca up``'s monitor and ``rca status`` (``services.up.monitor``) and the tests' views of a
+stack all fill the same fields by the same rules.  The run's metrics that need the world
+(which wheel rode what) are here too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from services.sim.core import Chassis
+from services.sim.world import World
+from shared import geometry
+from shared import messages as m
+from shared.wiring import CoreNode, Input
+
+TRAIL_M = 0.05       # a run's trajectory: a point wherever the chair has gone this far
+
+
+def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float) -> None:
+    """A point wherever the chair has gone ``TRAIL_M`` from the last one."""
+    if not trajectory or math.hypot(x - trajectory[-1][0], y - trajectory[-1][1]) > TRAIL_M:
+        trajectory.append((x, y))
+
+
+def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, float]:
+    """Share of the ground-truth samples (x, y, yaw) with a wheel of the chair on
+    each terrain class (a sample counts for each class under any of its four wheels): a
+    castor on gravel counts though the chair's centre is on asphalt."""
+    p = np.asarray(poses, float).reshape(-1, 3)
+    if not len(p):
+        return {}
+    wheels = np.array([(w.x, w.y) for w in chassis.wheels])
+    c, s = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])
+    wx = p[:, :1] + c * wheels[:, 0] - s * wheels[:, 1]
+    wy = p[:, 1:2] + s * wheels[:, 0] + c * wheels[:, 1]
+    kinds = np.array([[world.classes[world.region_index(x, y)] for x, y in zip(xs, ys)]
+                      for xs, ys in zip(wx, wy)])
+    return {str(k): round(float(np.mean((kinds == k).any(axis=1))), 4)
+            for k in sorted(set(kinds.ravel()))}
+
+
+class RunWatch:
+    """One run, from the stack's messages.
+
+    From the ground truth: the trajectory (``extend_trajectory``), the pose (x, y, yaw) and
+    the terrain class under the chair at each sample, the sim's curb contacts, the sensor
+    time; from the planner's status the newest ``state: reason``; with ``ride`` (the
+    evaluation's measures, left out by a long-running monitor) every IMU-rate state as
+    (stamp, accel z, wx, wy, wz) and every command as (stamp, v, w).  ``keep``: more keys
+    (a wildcard too) whose messages are kept whole in ``kept[key]``, a test's view.
+
+    ``reached`` is set by whoever ran the goals (the user core, ``rca up``'s summary), and
+    ``seconds`` by a driver that knows the run's end better than the last sample."""
+
+    INPUTS: dict[str, Input] = {
+        "sim/ground_truth": Input("on_truth"), "planner/status": Input("on_status"),
+        "state": Input("on_state"), "cmd_vel": Input("on_cmd")}
+    OUTPUTS: tuple[str, ...] = ()
+
+    def __init__(self, world: World | None = None, ride: bool = True, keep: Iterable[str] = ()):
+        self.world, self.ride = world, ride
+        self.reached, self.seconds, self.curb_contacts, self.status = False, 0.0, 0, ""
+        self.touched = False              # a curb was touched: counted, or held against a step
+        self.truth: m.GroundTruth | None = None
+        self.trajectory: list[tuple[float, float]] = []
+        self.poses: list[tuple[float, float, float]] = []
+        self.terrain: list[tuple[int, str]] = []
+        self.imu: list[tuple[int, float, float, float, float]] = []
+        self.commands: list[tuple[int, float, float]] = []
+        self.kept: dict[str, list] = {key: [] for key in keep}
+        more = {key: Input("on_kept", keyed=True) for key in self.kept if key not in self.INPUTS}
+        if more:
+            self.INPUTS = {**self.INPUTS, **more}
+
+    def on_truth(self, t: m.GroundTruth) -> None:
+        self.truth = t
+        self.curb_contacts = t.curb_contacts          # the sim's own count
+        self.touched |= t.curb_contacts > 0 or t.blocked
+        self.terrain.append((t.header.stamp, t.terrain_class))
+        self.poses.append(geometry.planar(t.pose))
+        extend_trajectory(self.trajectory, t.pose.position.x, t.pose.position.y)
+        self.seconds = t.header.stamp * 1e-9
+        self._keep("sim/ground_truth", t)
+
+    def on_status(self, st: m.PlannerStatus) -> None:
+        self.status = f"{st.state}: {st.reason}"
+        self._keep("planner/status", st)
+
+    def on_state(self, s: m.VehicleState) -> None:
+        if self.ride:
+            self.imu.append((s.header.stamp, s.linear_acceleration.z, s.angular_velocity.x,
+                             s.angular_velocity.y, s.angular_velocity.z))
+        self._keep("state", s)
+
+    def on_cmd(self, c: m.TwistStamped) -> None:
+        if self.ride:
+            self.commands.append((c.header.stamp, c.twist.linear.x, c.twist.angular.z))
+        self._keep("cmd_vel", c)
+
+    def on_kept(self, key: str, msg: m.Message) -> None:
+        self.kept[key].append(msg)
+
+    def _keep(self, key: str, msg: m.Message) -> None:
+        if key in self.kept:
+            self.kept[key].append(msg)
+
+
+def watch_on(bus, watch: RunWatch, deliver=None) -> CoreNode:
+    """``watch`` fed from ``bus`` (each input on the bus's dispatcher, one at a time)."""
+    return CoreNode(bus, watch, deliver=deliver)
