@@ -48,6 +48,9 @@ class ServiceSpec:
     #: ``rca up``'s arguments after ``rca <command>`` (before the bus flags), or None
     #: when this run does not start it
     launch: Callable[[argparse.Namespace], list[str] | None] | None = field(default=_always)
+    #: the ``rca up`` option that asks for it, as ``(flag, add_argument keywords)``: the
+    #: service declares the option its ``launch`` reads (``--view PORT``)
+    up_option: tuple[str, dict[str, Any]] | None = None
 
     @property
     def cli(self) -> str:

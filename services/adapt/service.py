@@ -8,4 +8,7 @@ SERVICE = ServiceSpec(
     core="services.adapt.core:AdaptCore", main_output="adapt/model",
     asks=("terrain/backend",),        # its node hands each model over there
     section=("adapt", "services.adapt.config:AdaptSettings"),
-    launch=lambda a: [] if a.adapt else None)
+    launch=lambda a: [] if a.adapt else None,
+    up_option=("--adapt", {"action": "store_true",
+                           "help": "also learn the ground the chair crosses, live (rca adapt; "
+                           "needs torch, pip install '.[train]')"}))

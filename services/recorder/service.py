@@ -9,4 +9,5 @@ SERVICE = ServiceSpec(
     answers=("recorder/control",),
     section=("recorder", "services.recorder.config:RecorderSettings"),
     # started first and stopped last, so a recording holds the whole run
-    launch=lambda a: ["--out", a.record, "--autostart"] if a.record else None)
+    launch=lambda a: ["--out", a.record, "--autostart"] if a.record else None,
+    up_option=("--record", {"metavar": "DIR", "help": "record the session into DIR"}))

@@ -46,7 +46,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="stop after this much sensor time, s (0: at the last goal)")
     parser.add_argument("--timeout", type=float, default=0.0,
                         help="stop after this much wall time, s (0: none)")
-    parser.add_argument("--record", metavar="DIR", help="record the session into DIR")
     parser.add_argument("--no-sim", action="store_true",
                         help="no simulator: the vehicle's drivers publish the sensor keys")
     parser.add_argument("--vehicle", action="store_true",
@@ -69,14 +68,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "config's [terrain.models])")
     parser.add_argument("--summary", metavar="FILE",
                         help="write the run's summary here as JSON (what rca eval reads)")
-    parser.add_argument("--view", nargs="?", const=8765, type=int, metavar="PORT",
-                        help="also serve the stack live to Foxglove (rca view, default port "
-                        "8765)")
-    parser.add_argument("--ros2", nargs="?", const=0, type=int, metavar="DOMAIN",
-                        help="also put the stack on ROS 2's wire (rca ros2, default domain 0)")
-    parser.add_argument("--adapt", action="store_true",
-                        help="also learn the ground the chair crosses, live (rca adapt; needs "
-                        "torch, pip install '.[train]')")
+    from shared.manifest import services
+
+    for spec in services():          # the services a run may add declare their options
+        if spec.up_option is not None:
+            flag, options = spec.up_option
+            parser.add_argument(flag, **options)
     parser.add_argument("--log-level", default="WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 

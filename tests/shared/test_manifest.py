@@ -178,3 +178,16 @@ def test_rca_up_secure_hands_each_process_its_own_certificate_folder_only(tmp_pa
         files = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
         assert files - {security.REGISTRY_FILE} == {"ca.pem", f"{identity}.pem",
                                                     f"{identity}.key"}, name
+
+
+def test_a_service_a_run_may_add_declares_the_rca_up_option_that_adds_it():
+    """``--record DIR``, ``--view``, ``--ros2``, ``--adapt``: each is the option of the service
+    whose ``launch`` reads it, so an option and its service cannot drift apart."""
+    optional = [s for s in services() if s.up_option is not None]
+    assert {s.up_option[0] for s in optional} >= {"--record", "--view", "--ros2", "--adapt"}
+    for spec in optional:
+        flag, options = spec.up_option
+        argv = [flag] + (["out/s"] if options.get("metavar") == "DIR" else [])
+        names = lambda *a: [p.name for p in specs(_up_args(*a), "tcp/127.0.0.1:7447",  # noqa: E731
+                                                  own_router=False)]
+        assert spec.name in names(*argv) and spec.name not in names(), flag
