@@ -73,7 +73,7 @@ class PathChoice:
         self.last_end: tuple[float, float] | None = None   # odom end of last cycle's path
 
     def choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight,
-               route_to: Route | None):
+               route: Route | None):
         """The path to follow: (base-frame points, mean cost, free paths), or None."""
         s = self.s
         for scale, rng in SCALES:
@@ -99,10 +99,10 @@ class PathChoice:
             score = comfort_weight * cost + s.dir_weight * turn
             score[~free] = np.inf
             best = int(np.argmin(score))
-            route = self._route_candidate(x, y, yaw, stamp, scale * rng * s.path_length,
-                                          route_to)
-            if route is not None:
-                line, route_cost = route
+            candidate = self._route_candidate(x, y, yaw, stamp, scale * rng * s.path_length,
+                                              route)
+            if candidate is not None:
+                line, route_cost = candidate
                 if comfort_weight * route_cost <= score[best] + s.switch_margin:
                     self.last_end = None
                     return line, route_cost, int(free.sum()) + 1

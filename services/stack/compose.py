@@ -32,7 +32,11 @@ def make_core(name: str, cfg: VehicleConfig, **options: Any) -> Any:
     spec = service(name)
     if spec.core is None:
         raise ValueError(f"service {name!r} has no core")
-    return load(spec.core).from_config(cfg, **options)
+    core = load(spec.core)
+    if not hasattr(core, "from_config"):
+        raise ValueError(f"service {name!r}'s core {core.__name__} has no from_config: "
+                         f"its node builds it from the command line")
+    return core.from_config(cfg, **options)
 
 
 def build(names: tuple[str, ...], cfg: VehicleConfig, **options: dict[str, Any]

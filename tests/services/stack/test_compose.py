@@ -43,6 +43,8 @@ def test_a_composition_refuses_options_for_a_service_it_lacks_and_a_service_with
         build(RECORDING, load_config(env={}), terrain={"backend": "rca"})
     with pytest.raises(ValueError, match="has no core"):
         make_core("recorder", load_config(env={}))
+    with pytest.raises(ValueError, match="has no from_config"):
+        make_core("viewer", load_config(env={}))
 
 
 def test_no_terrain_core_is_built_by_hand_outside_its_package_and_its_benchmark():
