@@ -216,7 +216,7 @@ def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
     import sys
     import tempfile
 
-    from services.sim.world import World
+    from services.sim.world import world_of
     from services.terrain.config import TerrainSettings
     from shared.bus import Bus
     from shared.config import load_config
@@ -224,7 +224,7 @@ def run_zenoh(scene, backend: str, seed: int, cfg, limit_s: float,
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    run = RunWatch(World(scene, seed))
+    run = RunWatch(world_of(scene, seed))
     model = cfg.section("terrain", TerrainSettings).models.get(backend)
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = Path(tmp) / "summary.json"

@@ -50,18 +50,31 @@ class RollingGrid:
         self.seen[r[inside], c[inside]] = stamp
 
     def read(self, x, y, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
+        """The values at odom points: ``default`` outside the grid, where a cell was never
+        seen, or where it is older than ``decay_ns`` at ``now``."""
         if math.isnan(self.ox):
             return np.full(np.shape(x), default, np.float32)
-        return self.lookup(self.cells(x, y), now, decay_ns, default)
+        # one gather from the grid of what may be read, ringed by a border of ``default``
+        # that every point outside lands on: a few passes over the grid, not the points
+        x, y = np.asarray(x), np.asarray(y)
+        with np.errstate(invalid="ignore"):       # NaN: outside, on the border
+            c = np.floor((x.reshape(-1) - self.ox) / self.res).astype(np.int64)
+            r = np.floor((y.reshape(-1) - self.oy) / self.res).astype(np.int64)
+        n = self.n
+        np.minimum(np.maximum(c, -1, out=c), n, out=c)     # -1 and n: the border
+        np.minimum(np.maximum(r, -1, out=r), n, out=r)
+        r += 1
+        r *= n + 2
+        r += c
+        r += 1
+        return self._readable(now, decay_ns, default).take(r).reshape(x.shape)
 
-    def lookup(self, cells, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
-        """``read`` at cells already found (``cells(x, y)`` of a grid of the same geometry and
-        origin): several grids read at one set of points pay for the arithmetic once."""
-        r, c, inside = cells
-        flat = np.where(inside, r * self.n + c, 0)
-        v = self.value.ravel().take(flat)
-        fresh = inside & (now - self.seen.ravel().take(flat) <= decay_ns) & np.isfinite(v)
-        return np.where(fresh, v, default)
+    def _readable(self, now: int, decay_ns: int, default) -> np.ndarray:
+        """The (n + 2) x (n + 2) grid ``read`` gathers from."""
+        out = np.full((self.n + 2, self.n + 2), default, np.float32)
+        fresh = (now - self.seen <= decay_ns) & np.isfinite(self.value)
+        np.copyto(out[1:-1, 1:-1], self.value, where=fresh)
+        return out
 
     def fresh(self, now: int, decay_ns: int) -> np.ndarray:
         """The whole grid, NaN where a cell was never seen or is older than ``decay_ns``."""

@@ -44,7 +44,10 @@ def make_library(length: float, spacing: float = 0.1):
 
 def normals(lines: np.ndarray) -> np.ndarray:
     """Unit normals, to the left of travel, along base-frame polylines (... x points x 2)."""
-    d = np.gradient(lines, axis=-2)
+    d = np.empty_like(lines, dtype=np.result_type(lines, 1.0))   # np.gradient along the
+    d[..., 1:-1, :] = (lines[..., 2:, :] - lines[..., :-2, :]) / 2.0   # points, its
+    d[..., 0, :] = lines[..., 1, :] - lines[..., 0, :]       # arithmetic without its overhead
+    d[..., -1, :] = lines[..., -1, :] - lines[..., -2, :]
     nrm = np.stack([-d[..., 1], d[..., 0]], axis=-1)
     return nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
 
@@ -69,7 +72,7 @@ class PathChoice:
                           [-s.margin, 0.0, s.margin])   # each wheel's point, the cells beside
         self._track_xy = np.concatenate([self._wheel_xy + [0.0, d] for d in side])
         self.half_track = float(np.abs(self._wheel_xy[:, 1]).max())
-        self._footprints: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._footprints: dict[float, tuple[np.ndarray, ...]] = {}
         self.last_end: tuple[float, float] | None = None   # odom end of last cycle's path
 
     def choose(self, x, y, yaw, stamp, goal_dir, distance, comfort_weight,
@@ -82,17 +85,13 @@ class PathChoice:
             if distance is not None:     # no need to look past the goal
                 n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
             pts = pts[:, :n_pts]
-            foot, wheels = self._footprint(scale)              # float32: the hot path
+            fx, fy, wx, wy = (a[:, :n_pts] for a in self._footprint(scale))   # float32
             c, sn = math.cos(yaw), math.sin(yaw)
-            foot = foot[:, :n_pts]
-            fx = x + c * foot[..., 0] - sn * foot[..., 1]
-            fy = y + sn * foot[..., 0] + c * foot[..., 1]
-            free = ~self._blocked(fx, fy, stamp).any(axis=(1, 2))
+            free = ~self._blocked(x + c * fx - sn * fy, y + sn * fx + c * fy,
+                                  stamp).any(axis=(1, 2))
             if not free.any():
                 continue
-            wheels = wheels[:, :n_pts]
-            cost = self._track_cost(x + c * wheels[..., 0] - sn * wheels[..., 1],
-                                    y + sn * wheels[..., 0] + c * wheels[..., 1], stamp)
+            cost = self._track_cost(x + c * wx - sn * wy, y + sn * wx + c * wy, stamp)
             end = pts[:, -1]
             end_dir = np.arctan2(end[:, 1], end[:, 0])
             turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
@@ -129,27 +128,28 @@ class PathChoice:
         line = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
         if len(line) < 3 or np.hypot(*line[0]) > 0.5:      # the route starts elsewhere
             return None
-        foot = self._sweep(line)
+        nrm = normals(line)
+        foot = self._sweep(line, nrm)
         if self._blocked(*to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp).any():
             return None
-        wheels = self._wheels(line)
+        wheels = self._wheels(line, nrm)
         return line, float(self._track_cost(
             *to_odom((x, y, yaw), wheels[..., 0], wheels[..., 1]), stamp))
 
-    def _sweep(self, lines: np.ndarray) -> np.ndarray:
+    def _sweep(self, lines: np.ndarray, nrm: np.ndarray | None = None) -> np.ndarray:
         """The swept footprint of base-frame polylines (... x points x 2): ... x points x
-        lateral x 2."""
-        nrm = normals(lines)
+        lateral x 2 (``nrm``: their ``normals``, where known)."""
+        nrm = normals(lines) if nrm is None else nrm
         return lines[..., None, :] + nrm[..., None, :] * self._lateral[:, None]
 
-    def _wheels(self, lines: np.ndarray) -> np.ndarray:
+    def _wheels(self, lines: np.ndarray, nrm: np.ndarray | None = None) -> np.ndarray:
         """Each wheel's track on each point of base-frame polylines, base_link heading along
         them (... x points x 2): ... x points x samples x 2, the samples each wheel's contact
         point and the points ``margin`` to either side of it.  The tyre has a width and the
         chair follows its path only so closely, so a wheel is not placed more exactly for
         comfort than the footprint is for safety: a path whose wheel passes 5 cm from gravel
         reads the gravel."""
-        nrm = normals(lines)
+        nrm = normals(lines) if nrm is None else nrm
         tan = np.stack([nrm[..., 1], -nrm[..., 0]], axis=-1)
         wx, wy = self._track_xy[:, :1], self._track_xy[:, 1:]
         return lines[..., None, :] + tan[..., None, :] * wx + nrm[..., None, :] * wy
@@ -166,13 +166,14 @@ class PathChoice:
         blocked = self._blocked(*to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp)
         return None if blocked.any() else line
 
-    def _footprint(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
-        """The swept footprint (paths x points x lateral x 2) and the wheels' contact points
-        (paths x points x wheels x 2) of every path at a scale, in base_link: built once,
-        they only move with the chair."""
+    def _footprint(self, scale: float) -> tuple[np.ndarray, ...]:
+        """The swept footprint's x and y (paths x points x lateral) and the wheels' contact
+        points' x and y (paths x points x wheels) of every path at a scale, in base_link:
+        built once, they only move with the chair.  float32, each contiguous: the hot path."""
         found = self._footprints.get(scale)
         if found is None:
             pts = self.paths * scale
-            found = (self._sweep(pts).astype(np.float32), self._wheels(pts).astype(np.float32))
+            found = tuple(np.ascontiguousarray(a[..., i], np.float32)
+                          for a in (self._sweep(pts), self._wheels(pts)) for i in (0, 1))
             self._footprints[scale] = found
         return found

@@ -15,6 +15,7 @@ that costs no more, and it is handed to the local planner, which steers toward a
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -161,8 +162,7 @@ class RouteMemory:
     def _line_cost(self, a: np.ndarray, b: np.ndarray, costs: np.ndarray) -> float:
         """The search's cost (in cell lengths) of the straight line from a to b."""
         length = math.hypot(*(b - a)) / self.res
-        k = max(2, int(math.ceil(length * 2)) + 1)
-        t = np.linspace(0.0, 1.0, k)
+        t = _fractions(max(2, int(math.ceil(length * 2)) + 1))
         r, c, inside = self.cost.cells(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t)
         if not inside.all():
             return math.inf
@@ -177,6 +177,14 @@ class RouteMemory:
         n = self.cost.n
         r, c = self._cell(goal)
         return min(max(r, 0), n - 1), min(max(c, 0), n - 1)
+
+
+@functools.cache
+def _fractions(k: int) -> np.ndarray:
+    """``np.linspace(0, 1, k)``, made once per ``k`` (the string pulling asks for thousands)."""
+    t = np.linspace(0.0, 1.0, k)
+    t.flags.writeable = False
+    return t
 
 
 def _turn(a: np.ndarray, b: np.ndarray, reach: float = 1.5) -> float:

@@ -56,7 +56,7 @@ from services.base.config import BaseSettings
 from services.base.core import BaseCore
 from services.sim.render import Renderer, pose_matrix
 from services.sim.scenario import Scenario
-from services.sim.world import World
+from services.sim.world import world_of
 from shared import geometry
 from shared import messages as m
 from shared.camera import PinholeCamera
@@ -131,7 +131,7 @@ class SimCore:
         self.ch = chassis
         self.base = cfg.section("base", BaseSettings)
         self.jpeg_quality = jpeg_quality
-        self.world = World(scenario, seed)
+        self.world = world_of(scenario, seed)
         self.camera = PinholeCamera.from_settings(cfg.camera)
         self.renderer = Renderer(self.camera, self.world.albedo, self.world.render_res, seed) \
             if render else None
@@ -243,11 +243,14 @@ class SimCore:
         bx = (self._wheel_x + a)[:, :, None]                              # wheels x J x 1
         c, s = math.cos(yaw), math.sin(yaw)
         by = self._wheel_across                                           # wheels x 1 x across
-        h = self.world.height(x + c * bx - s * by, y + s * bx + c * by).max(axis=2)
+        h = np.maximum.reduce(self.world.height(x + c * bx - s * by, y + s * bx + c * by), axis=2)
         d2 = np.square(a[:, None, :] - self._patch)                       # wheels x K x J
         drop = self._radius3 - np.sqrt(np.maximum(self._radius3_sq - d2, 0.0))
         drop[d2 > self._reach3_sq] = np.inf
-        return (h[:, None, :] - drop).max(axis=2).mean(axis=1) - self._sunk
+        # the ufuncs' reductions: np.max and np.mean's arithmetic without their wrappers (the
+        # call costs more than the sum of 5 numbers, at 200 Hz)
+        rest = np.maximum.reduce(h[:, None, :] - drop, axis=2)          # wheels x K
+        return np.add.reduce(rest, axis=1) / PATCH_SAMPLES - self._sunk
 
     def _sink(self, distance: float) -> None:
         """Each wheel sinks into soft ground (or climbs out) over SINK_DISTANCE of rolling,

@@ -9,6 +9,7 @@ from services.sim.scenario import Scenario
 from services.sim.terrain import Terrain, TerrainParams
 
 REGION_RES = 0.02   # m per cell of the region map
+KEEP_WORLDS = 2     # worlds ``world_of`` keeps built
 
 
 class World:
@@ -160,3 +161,22 @@ class World:
         r0, r1 = max(int(rows[0] * scale) - pad, 0), min(int((rows[-1] + 1) * scale) + pad, ny)
         c0, c1 = max(int(cols[0] * scale) - pad, 0), min(int((cols[-1] + 1) * scale) + pad, nx)
         return r0, r1, c0, c1
+
+
+_built: dict[tuple[str, int], World] = {}
+
+
+def world_of(scenario: Scenario, seed: int = 0) -> World:
+    """The world of ``scenario`` and ``seed``, built once per process: a world is only read
+    (its arrays are made read-only), and the evaluation drives every backend over the same
+    one.  The last ``KEEP_WORLDS`` are kept."""
+    key = (scenario.model_dump_json(), seed)
+    world = _built.pop(key, None)
+    if world is None:
+        world = World(scenario, seed)
+        for array in (world.albedo, world.region_map):
+            array.flags.writeable = False
+    _built[key] = world
+    while len(_built) > KEEP_WORLDS:
+        del _built[next(iter(_built))]
+    return world

@@ -1,0 +1,97 @@
+"""The closed loop's speed: one lock-step run (sim, estimator, terrain, planner and the user,
+one process, ``services.stack.closed_loop.drive``) of a paper scene per terrain backend, as
+sim time over wall time.
+
+    python -m bench.closed_loop [--scenario scene5_gravel] [--backends rca geometric]
+                                [--repeat 2] [--profile] [--baseline DIR]
+
+Each backend's number is the best of ``--repeat`` runs (a shared machine's speed wanders),
+each timed as the evaluation makes it: the cores built from the config, then the drive (a
+process builds a scene's world once: ``services.sim.world.world_of``).  ``--profile`` runs
+each backend once more under cProfile and prints the top functions by own time and by
+cumulative time.  ``--baseline DIR`` runs the same bench with the code of another checkout
+(``git worktree add /tmp/base main``) in the same run and prints the ratios.  Target: 10x
+real time for ``rca`` on scene 5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import re
+import subprocess
+import sys
+import time
+
+from services.sim import scenario as scenarios
+from services.stack.closed_loop import drive
+from services.terrain.backends import backend_names
+from shared.config import load_config
+
+TARGET = 10.0
+LINE = re.compile(r"^\s+(\S+)\s+([\d.]+)x real time")
+
+
+def speed(scene, backend: str, cfg, limit_s: float) -> tuple[float, float]:
+    """(sim seconds, wall seconds) of one run."""
+    t0 = time.perf_counter()
+    run = drive(scene, backend, seed=0, limit_s=limit_s, cfg=cfg)
+    return run.seconds, time.perf_counter() - t0
+
+
+def profile(scene, backend: str, cfg, limit_s: float, top: int) -> str:
+    profiler = cProfile.Profile()
+    profiler.enable()
+    drive(scene, backend, seed=0, limit_s=limit_s, cfg=cfg)
+    profiler.disable()
+    out = io.StringIO()
+    stats = pstats.Stats(profiler, stream=out)
+    for order in ("tottime", "cumulative"):
+        stats.sort_stats(order).print_stats(top)
+    return out.getvalue()
+
+
+def baseline(folder: str, scenario: str, backends: list[str], repeat: int,
+             limit_s: float) -> dict[str, float]:
+    """The real-time factor by backend that the checkout in ``folder`` gives."""
+    out = subprocess.run([sys.executable, "-m", "bench.closed_loop", "--scenario", scenario,
+                          "--repeat", str(repeat), "--limit", str(limit_s), "--backends",
+                          *backends], cwd=folder, capture_output=True, text=True,
+                         env={"PYTHONPATH": folder, "PATH": ""}, check=True).stdout
+    return {m.group(1): float(m.group(2)) for m in map(LINE.match, out.splitlines()) if m}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="scene5_gravel")
+    parser.add_argument("--backends", nargs="+", default=list(backend_names()))
+    parser.add_argument("--repeat", type=int, default=2, help="runs per backend (the best counts)")
+    parser.add_argument("--limit", type=float, default=120.0, help="sim seconds at most per run")
+    parser.add_argument("--profile", action="store_true", help="print each backend's profile")
+    parser.add_argument("--top", type=int, default=15, help="functions per profile table")
+    parser.add_argument("--baseline", metavar="DIR", help="another checkout to compare with")
+    args = parser.parse_args()
+    scene, cfg = scenarios.load(args.scenario), load_config(env={})
+    base = baseline(args.baseline, args.scenario, args.backends, args.repeat, args.limit) \
+        if args.baseline else {}
+    print(f"bench/closed_loop: {args.scenario}, lock-step, best of {args.repeat}")
+    for backend in args.backends:
+        runs = [speed(scene, backend, cfg, args.limit) for _ in range(args.repeat)]
+        sim_s, wall_s = min(runs, key=lambda r: r[1] / r[0])
+        factor = sim_s / wall_s
+        against = f"  baseline {base[backend]:5.1f}x, ratio {factor / base[backend]:.2f}" \
+            if backend in base else ""
+        print(f"  {backend:<16} {factor:6.1f}x real time ({sim_s:.1f} s of sim time in "
+              f"{wall_s:.1f} s){against}")
+    print(f"  target: rca >= {TARGET:g}x")
+    if args.profile:
+        for backend in args.backends:
+            print(f"\nprofile of {backend}:\n"
+                  + profile(scene, backend, cfg, args.limit, args.top))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
