@@ -243,7 +243,8 @@ class SimCore:
         bx = (self._wheel_x + a)[:, :, None]                              # wheels x J x 1
         c, s = math.cos(yaw), math.sin(yaw)
         by = self._wheel_across                                           # wheels x 1 x across
-        h = np.maximum.reduce(self.world.height(x + c * bx - s * by, y + s * bx + c * by), axis=2)
+        h = self.world.height(x + c * bx - s * by, y + s * bx + c * by)
+        h = np.maximum(np.maximum(h[..., 0], h[..., 1]), h[..., 2])      # across: 3 samples
         d2 = np.square(a[:, None, :] - self._patch)                       # wheels x K x J
         drop = self._radius3 - np.sqrt(np.maximum(self._radius3_sq - d2, 0.0))
         drop[d2 > self._reach3_sq] = np.inf

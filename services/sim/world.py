@@ -86,10 +86,13 @@ class World:
         """Full ground height: elevation plus each terrain's surface texture."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         idx = self.region_at(x, y)
-        out = self.elevation(x, y, idx)
         first = idx.flat[0] if idx.size else 0
         if (idx == first).all():                     # the usual case: one ground underfoot
+            flat = first not in self._ramps          # (its elevation, without the lookup)
+            out = np.full(x.shape, self._flat_elevation[first]) if flat \
+                else self.elevation(x, y, idx)
             return out + self.terrains[first].roughness(x, y)
+        out = self.elevation(x, y, idx)
         for i in np.unique(idx):
             mask = idx == i
             out[mask] += self.terrains[i].roughness(x[mask], y[mask])
