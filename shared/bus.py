@@ -48,6 +48,7 @@ log = logging.getLogger("rca.bus")
 STATS_PERIOD_S = 1.0
 KEEP_SLACK = 100        # a keep=N inbox may hold this many times limits.inbox_messages
 SHM_MIN_BYTES = 64 * 1024    # payloads from this size are written into shared memory
+POOL_MESSAGES = 8            # a pool holds this many of its process's first large message
 RETRY_S = 0.1           # s between the queries of a request that waits for its service
 
 
@@ -162,8 +163,6 @@ class Bus:
             zenoh.CongestionControl.DROP, priority=PRIORITY[t.priority])
         pub = Publisher(self, name, model_of(name), zpub)
         self._publishers.append(pub)
-        if t.bulk and self.cfg.zenoh.shared_memory:
-            self._shm_pool()          # made, or found impossible, now: said once, at start
         return pub
 
     def payload(self, parts: list) -> tuple[Any, int]:
@@ -183,18 +182,24 @@ class Bus:
                 return buf, size
         return b"".join(parts), size
 
-    def _shm_pool(self) -> Any:
-        """This process's shared-memory pool, made at its first bulk publisher (False: none
-        could be made).  It says once which: on, or why not (in a container, zenoh needs to
-        lock the pool's pages: the IPC_LOCK capability, or a memlock limit above the pool)."""
+    def _shm_pool(self, size: int) -> Any:
+        """This process's shared-memory pool, made at its first large message (False: none
+        could be made), to hold ``POOL_MESSAGES`` of that size (within ``[zenoh]
+        shared_memory_pool``): each reader keeps a pool mapped after its process dies (zenoh
+        #2787), so a process that sends nothing large makes none, and one that does makes
+        one no larger than it needs.  It says once which: on, or why not (in a container,
+        zenoh needs to lock the pool's pages: the IPC_LOCK capability, or a memlock limit
+        above the pool)."""
         import zenoh.shm
 
         with self._shm_lock:
             if self._shm is None:
-                size = self.cfg.zenoh.shared_memory_pool
+                want = -(-POOL_MESSAGES * size // (1 << 20)) << 20      # whole MB
+                pool = min(self.cfg.zenoh.shared_memory_pool, want)
                 try:
-                    self._shm = zenoh.shm.ShmProvider.default_backend(size)
-                    log.info("%s: shared memory pool on (%d MB)", self.service, size >> 20)
+                    self._shm = zenoh.shm.ShmProvider.default_backend(pool)
+                    log.info("%s: shared memory pool on (%d MB, for messages of %d kB)",
+                             self.service, pool >> 20, size >> 10)
                 except zenoh.ZError as exc:     # no /dev/shm, not that much of it, no mlock
                     log.warning("%s: no shared memory pool (%s): large messages go through "
                                 "the socket", self.service, exc)
@@ -202,13 +207,14 @@ class Bus:
             return self._shm
 
     def shm_counters(self) -> dict[str, int]:
-        """``shm_pool``: 1 on, 0 not possible; absent where this process needs none."""
+        """``shm_pool``: 1 on, 0 not possible; absent until this process sends a large
+        message (one that sends none needs no pool)."""
         return {} if self._shm is None else {"shm_pool": int(self._shm is not False)}
 
     def _shm_alloc(self, size: int) -> Any:
         import zenoh.shm
 
-        pool = self._shm_pool()
+        pool = self._shm_pool(size)
         if pool is False:
             return None
         with self._shm_lock:

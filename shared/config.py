@@ -58,11 +58,12 @@ class ZenohSettings(Section):
     connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = Field(default_factory=list)
     multicast_scouting: bool = False
-    #: large payloads to a process on the same host go through shared memory instead of
-    #: the socket (zenoh's transport optimisation; elsewhere the network, transparently)
+    #: large payloads (64 kB and up: camera frames) to a process on the same host go through
+    #: shared memory instead of the socket (elsewhere the network, transparently)
     shared_memory: bool = True
-    #: bytes of the pool a process writes its large messages into (images, clouds); a
-    #: message that finds it full (subscribers still hold them) goes through the socket
+    #: the most bytes of the pool a process writes its large messages into: it is made at
+    #: its first one, for 8 of that size (a 3.9 MB frame: 32 MB); a message that finds it
+    #: full (subscribers still hold them) goes through the socket
     shared_memory_pool: int = Field(default=64 << 20, ge=1 << 20)
     #: the certificate directory of ``rca certs init``: set, every link is TLS with this
     #: process's certificate (mTLS), and a router applies the access rules

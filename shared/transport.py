@@ -32,6 +32,10 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
     conf.insert_json5("listen/endpoints", json.dumps(z.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(z.shared_memory))
+    # only the payloads the bus writes into its own pool go through shared memory (Bus.payload,
+    # SHM_MIN_BYTES): zenoh's own copy of every message over 3 kB into a 16 MB pool per
+    # process stays mapped in each reader after that process dies (docs/reliability.md)
+    conf.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     # nobody reassembles a message larger than the key table allows; a router forwards
     # nothing large on the small keys (docs/reliability.md)
     conf.insert_json5("transport/link/rx/max_message_size",

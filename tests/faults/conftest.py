@@ -135,6 +135,19 @@ def rss_peak_mb(pid: int) -> float:
     raise AssertionError("no VmHWM")
 
 
+def shared_memory_mb(pid: int) -> float:
+    """The resident size of the process's shared-memory mappings (zenoh's pools, its own and
+    the ones it reads from), MB."""
+    kb, shm = 0, False
+    for line in Path(f"/proc/{pid}/smaps").read_text().splitlines():
+        head = line.split(maxsplit=5)
+        if len(head) >= 5 and "-" in head[0] and ":" in head[3]:     # a mapping's first line
+            shm = len(head) == 6 and head[5].startswith("/dev/shm/")
+        elif shm and line.startswith("Rss:"):
+            kb += int(line.split()[1])
+    return kb / 1024
+
+
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("faults")

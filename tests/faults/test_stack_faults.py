@@ -18,7 +18,7 @@ from services.base.config import BaseSettings
 from shared import messages as m
 from shared.codec import encode
 from tests.conftest import wait_until
-from tests.faults.conftest import rss_peak_mb, xy
+from tests.faults.conftest import rss_peak_mb, shared_memory_mb, xy
 from tests.stack import stack_pids
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]  # the stack as processes
@@ -325,3 +325,26 @@ def test_each_service_killed_is_restarted_and_serves_again(stack, figures):
     eyes.drive()            # the restarted planner has forgotten the test's goal: a new one
     figures["each service killed (kill -9), restarted by rca up"] = {
         f"{s} output back after s": t for s, t in back.items()}
+
+
+def test_ten_terrain_restarts_leave_the_readers_shared_memory_where_it_was(stack, figures):
+    """Promise: a service's restart leaks nothing into the processes that read it.  A reader
+    keeps each dead writer's shared-memory pool mapped (zenoh #2787, docs/reliability.md),
+    so only what must go through shared memory does: the terrain service's costmaps (51 kB)
+    are under the bus's threshold and zenoh's own copy into a pool of its own is off.  Ten
+    kill -9s of it leave the router's and the recorder's mapped shared memory where it was
+    after the first restart, within 10 MB (it grew by 17 MB at each before)."""
+    up, eyes = stack
+    _kill_and_wait(up, eyes, "terrain", "terrain/costmap")
+    pids = stack_pids(up.endpoint)
+    readers = {s: pids[s] for s in ("router", "recorder")}
+    first = {s: shared_memory_mb(pid) for s, pid in readers.items()}
+    for _ in range(9):
+        _kill_and_wait(up, eyes, "terrain", "terrain/costmap")
+    after = {s: shared_memory_mb(pid) for s, pid in readers.items()}
+    figures["ten kill -9s of the terrain service"] = {
+        f"{s} shared memory MB after the 1st, the 10th": [round(first[s], 1), round(after[s], 1)]
+        for s in readers}
+    assert {s: stack_pids(up.endpoint).get(s) for s in readers} == readers   # same readers
+    for s in readers:
+        assert after[s] - first[s] <= 10, (s, first[s], after[s])

@@ -415,26 +415,29 @@ def test_large_payloads_fall_back(endpoint, case, caplog):
             assert not any(seen)
 
 
-def test_a_process_says_at_its_first_bulk_publisher_whether_its_pool_is_on(endpoint, caplog):
-    """Its pool is made when it declares its first bulk publisher (at start), said once in
-    the log, and counted in its stats (``shm_pool``, what ``rca status`` shows); a process
-    with no bulk publisher needs none; a pool that cannot be made is said too, and 0."""
+def test_a_process_makes_its_pool_at_its_first_large_message_sized_to_it(endpoint, caplog):
+    """A reader keeps each writer's pool mapped after the writer dies (zenoh #2787), so a
+    pool costs every restart: a process that sends nothing large makes none, bulk keys or
+    not (a 51 kB costmap goes through the socket); its first large message makes one for
+    ``POOL_MESSAGES`` of that size, within ``shared_memory_pool``, said once in the log and
+    counted in its stats (``shm_pool``, what ``rca status`` shows)."""
     caplog.set_level("INFO", logger="rca.bus")
-    small = loopback_config(connect=endpoint)
-    small.zenoh.shared_memory_pool = 1 << 50          # no host has this much to lock
+    frame = m.Image.from_array(m.Header(stamp=1), np.zeros((480, 640, 3), np.uint8))  # 900 kB
+    costmap = m.Costmap(header=m.Header(stamp=1), resolution=0.1, origin_x=0.0, origin_y=-5.0,
+                        backend="rca", cost=np.zeros((80, 80), np.float32),
+                        confidence=np.ones((80, 80), np.float32))
     with Bus(loopback_config(listen=endpoint), "camera", stats=False) as camera, \
-            Bus(loopback_config(connect=endpoint), "quiet", stats=False) as quiet, \
-            Bus(small, "greedy", stats=False) as greedy:
-        quiet.publisher("goal")
-        assert "shm_pool" not in quiet.snapshot(1.0).counters
-        camera.publisher("sensors/camera/image")
+            Bus(loopback_config(connect=endpoint), "terrain", stats=False) as terrain:
+        terrain.publisher("terrain/costmap").put(costmap)
+        assert "shm_pool" not in terrain.snapshot(1.0).counters
+        images = camera.publisher("sensors/camera/image")
+        assert "shm_pool" not in camera.snapshot(1.0).counters   # declared: nothing sent yet
+        images.put(frame)
         assert camera.snapshot(1.0).counters["shm_pool"] == 1
-        assert "camera: shared memory pool on (64 MB)" in caplog.text
-        greedy.publisher("terrain/costmap")
-        assert greedy.snapshot(1.0).counters["shm_pool"] == 0
-        assert "greedy: no shared memory pool" in caplog.text
-        camera.publisher("terrain/costmap")                  # one pool per process, said once
+        assert "camera: shared memory pool on (8 MB, for messages of 900 kB)" in caplog.text
+        images.put(frame)                                    # one pool per process, said once
         assert caplog.text.count("camera: shared memory pool on") == 1
+        assert "terrain: shared memory pool" not in caplog.text
 
 
 def test_the_router_forwards_no_message_over_its_keys_limit(endpoint):
