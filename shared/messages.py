@@ -428,6 +428,11 @@ class RecorderReply(Stamped):
     messages: int = Field(default=0, ge=0)
     bytes: int = Field(default=0, ge=0)
     drops: dict[str, int] = Field(default_factory=dict)
+    disk_free_bytes: int | None = Field(default=None, ge=0, description="where it records")
+    hours_left: float | None = Field(default=None, ge=0, description=(
+        "while recording: until the disk's floor, at the rate it writes"))
+    stopped: str | None = Field(default=None, description=(
+        "why the last session ended by itself (the disk's floor)"))
 
 
 # --- learning on the vehicle --------------------------------------------------------------

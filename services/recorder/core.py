@@ -1,9 +1,11 @@
 """The recorder core: what to record, where, when to flush and split; the session's metadata.
 
 No Zenoh and no threads: the node feeds it from its writer thread.  Time for
-flushing and splitting is the receive time the node passes in.  A failing disk
-(full, unwritable, gone) never raises out of it: recording stops, ``error``
-says why, and the service keeps answering.
+flushing and splitting is the receive time the node passes in, and so is the disk's
+free space (``[recorder] min_free_gb``): at the floor the session is closed whole and
+``stopped`` says why, and below it none starts.  A failing disk (full, unwritable,
+gone) never raises out of it: recording stops, ``error`` says why, and the service
+keeps answering.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ class RecorderCore:
         self.files: list[Path] = []
         self.session_meta: dict[str, str] = {}
         self.error: str | None = None
+        self.stopped: str | None = None         # why the session ended before a stop
+        self.floor = int(settings.min_free_gb * 1e9)
         self.messages = 0
         self.bytes_written = 0
         self.invalid = 0
@@ -49,10 +53,15 @@ class RecorderCore:
     def recording(self) -> bool:
         return self.writer is not None
 
-    def start(self, metadata: dict[str, str], now_ns: int | None = None) -> Path | None:
-        """Open a new session; returns its first file, or None (``error`` says why)."""
+    def start(self, metadata: dict[str, str], now_ns: int | None = None,
+              free_bytes: int | None = None) -> Path | None:
+        """Open a new session; returns its first file, or None (``error`` says why: the
+        disk's ``free_bytes`` below the floor, or a folder it cannot write)."""
         if self.writer is not None:
             return self.writer.path
+        if free_bytes is not None and free_bytes < self.floor:
+            self.error = f"disk below {gb(self.floor)} ({gb(free_bytes)} free)"
+            return None
         now_ns = time.time_ns() if now_ns is None else now_ns
         stamp = time.strftime("%Y-%m-%dT%H-%M-%SZ", time.gmtime(now_ns / 1e9))
         session, n = f"{stamp}_{self.vehicle}", 1
@@ -63,7 +72,7 @@ class RecorderCore:
         self.session_meta = dict(metadata)
         self.files = []
         self.messages = self.bytes_written = self.invalid = 0
-        self.error = None
+        self.error = self.stopped = None
         return self._open(now_ns)
 
     def _open(self, now_ns: int) -> Path | None:
@@ -91,6 +100,15 @@ class RecorderCore:
                 self._fail(f"cannot finish {self.writer.path}: {exc.strerror or exc}")
             self.writer = None
         return list(self.files)
+
+    def check_disk(self, free_bytes: int, drops: dict[str, int] | None = None) -> bool:
+        """The disk has ``free_bytes`` left: at the floor the session stops as ``stop``
+        would close it (True).  What was written stays whole and readable."""
+        if self.writer is None or free_bytes >= self.floor:
+            return False
+        self.stop(drops)
+        self.stopped = f"recording stopped: disk below {gb(self.floor)}"
+        return True
 
     def _fail(self, why: str) -> None:
         self.error = why
@@ -139,6 +157,24 @@ class RecorderCore:
     @property
     def current_bytes(self) -> int:
         return self.bytes_written + (self.writer.bytes if self.writer else 0)
+
+
+def gb(n_bytes: float) -> str:
+    """Bytes as the recorder says them: "1 GB", "79.5 GB", "0.25 GB"."""
+    return f"{n_bytes / 1e9:.3g} GB"
+
+
+def disk_note(counters: dict[str, int]) -> str:
+    """The recorder's disk in a few words, from its stats' counters: "12.3 GB free, 3.1 h
+    left" while recording (at the rate it writes), "recording stopped: disk below 1 GB" at
+    the floor; "" when its stats say nothing of the disk."""
+    if counters.get("stopped_at_floor"):
+        return f"recording stopped: disk below {gb(counters['disk_floor_mb'] * 1e6)}"
+    free = counters.get("disk_free_mb")
+    if free is None or not counters.get("recording"):
+        return ""
+    left = counters.get("minutes_left")
+    return f"{gb(free * 1e6)} free" + (f", {left / 60:.1f} h left" if left is not None else "")
 
 
 def session_metadata(vehicle: str, config: dict) -> dict[str, str]:

@@ -12,11 +12,17 @@ file's metadata at close.
 A stop stops taking samples, then waits until the writer has written every
 queued and in-flight one (the writer signals the condition after each batch),
 then closes the file: nothing accepted is lost.
+
+The writer looks at the disk's free space after each batch: at ``[recorder]
+min_free_gb`` the session closes whole and says "recording stopped: disk below N GB"
+(in the log, the status reply and the stats, which ``rca up`` and ``rca status`` show),
+and while recording the hours left at the rate it writes.
 """
 
 from __future__ import annotations
 
 import logging
+import shutil
 import threading
 import time
 from collections import deque
@@ -30,6 +36,8 @@ from shared.keys import OWN, TOPICS
 from shared.logs import RateLimitedLog
 
 log = logging.getLogger("rca.recorder")
+
+RATE_WINDOW_NS = 60 * 10**9     # the hours left are reckoned at the last minute's rate
 
 
 def recorded_keys() -> list[str]:
@@ -55,6 +63,8 @@ class RecorderNode:
         self._accepting = False
         self._max_bytes = int(self.settings.queue_mb * 1e6)
         self.drops: dict[str, int] = {}
+        self._free: int | None = None            # bytes free on the disk, last looked at
+        self._written: deque[tuple[int, int]] = deque()   # (time, bytes written) this minute
         self._stop = False
         self._errors = RateLimitedLog(log)
         self._thread = threading.Thread(target=self._write_loop, name="rca-recorder-writer",
@@ -97,8 +107,9 @@ class RecorderNode:
             return
         meta = session_metadata(self.cfg.vehicle_id, self.cfg.model_dump(mode="json"))
         with self._lock:
-            path = self.core.start(meta)
+            path = self.core.start(meta, free_bytes=self._look_at_disk())
             self.drops = {}
+            self._written.clear()
         if path is None:
             raise RecorderError(f"cannot record: {self.core.error}")
         with self._cond:
@@ -119,17 +130,65 @@ class RecorderNode:
         with self._lock:
             core = self.core
             path = str(core.files[-1]) if core.files else None
+            left = self._minutes_left()
             reply = m.RecorderReply(header=header, recording=core.recording, path=path,
                                     messages=core.messages, bytes=core.current_bytes,
-                                    drops=dict(self.drops))
+                                    drops=dict(self.drops), disk_free_bytes=self._free,
+                                    hours_left=None if left is None else left / 60,
+                                    stopped=core.stopped)
         if core.error and not core.recording:
             raise RecorderError(f"not recording: {core.error}")
         return reply
 
     def _counters(self) -> dict[str, int]:
-        return {"recording": int(self.core.recording), "recorded": self.core.messages,
-                "invalid": self.core.invalid, "dropped": sum(self.drops.values()),
-                "queued_bytes": self._queued_bytes}
+        out = {"recording": int(self.core.recording), "recorded": self.core.messages,
+               "invalid": self.core.invalid, "dropped": sum(self.drops.values()),
+               "queued_bytes": self._queued_bytes, "disk_floor_mb": self.core.floor // 10**6,
+               "stopped_at_floor": int(self.core.stopped is not None)}
+        if self._free is not None:
+            out["disk_free_mb"] = self._free // 10**6
+        left = self._minutes_left()
+        if left is not None:
+            out["minutes_left"] = int(left)
+        return out
+
+    # --- the disk -------------------------------------------------------------------------
+
+    def _look_at_disk(self) -> int | None:
+        """The free bytes where sessions go (its nearest folder that exists), kept for the
+        status; None if it cannot be looked at."""
+        folder = self.core.out_dir.resolve()
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        try:
+            self._free = shutil.disk_usage(folder).free
+        except OSError:
+            self._free = None
+        return self._free
+
+    def _minutes_left(self) -> float | None:
+        """While recording: minutes until the floor at the last minute's rate (None while
+        nothing has been written for a rate yet)."""
+        if not self.core.recording or self._free is None or len(self._written) < 2:
+            return None
+        (t0, b0), (t1, b1) = self._written[0], self._written[-1]
+        if t1 <= t0 or b1 <= b0:
+            return None
+        rate = (b1 - b0) / ((t1 - t0) * 1e-9)          # bytes a second
+        return max(0.0, self._free - self.core.floor) / rate / 60
+
+    def _watch_disk(self, now: int) -> None:
+        """After a batch (writer thread, under the core's lock): the disk's free space, the
+        rate, and the floor."""
+        free = self._look_at_disk()
+        self._written.append((now, self.core.current_bytes))
+        while self._written and now - self._written[0][0] > RATE_WINDOW_NS:
+            self._written.popleft()
+        if free is not None and self.core.check_disk(free, dict(self.drops)):
+            with self._cond:
+                self._accepting = False
+            log.warning("%s; %s is whole (%.2f GB free)", self.core.stopped,
+                        self.core.files[-1] if self.core.files else "no file", free / 1e9)
 
     # --- writer thread --------------------------------------------------------------------
 
@@ -148,7 +207,9 @@ class RecorderNode:
             with self._lock:
                 for key, payload, log_time in batch:
                     self.core.record(key, payload, log_time)
-                self.core.tick(time.time_ns())
+                now = time.time_ns()
+                self.core.tick(now)
+                self._watch_disk(now)
                 if self.core.error:
                     self._errors.warning("disk", f"recorder: {self.core.error}")
             with self._cond:

@@ -34,9 +34,14 @@ def run(args: argparse.Namespace) -> int:
                 m.RecorderRequest(header=m.Header(stamp=0), op=args.action))
     if reply is None:
         return 1
-    state = "recording" if reply.recording else "not recording"
+    state = "recording" if reply.recording else f"not recording ({reply.stopped})" \
+        if reply.stopped else "not recording"
+    disk = "" if reply.disk_free_bytes is None else \
+        f"; disk {reply.disk_free_bytes / 1e9:.1f} GB free" + (
+            f", {reply.hours_left:.1f} h left at this rate" if reply.hours_left is not None
+            else "")
     print(f"{state}; {reply.path or 'no file yet'}; {reply.messages} messages, "
-          f"{reply.bytes / 1e6:.1f} MB; drops {reply.drops or 'none'}")
+          f"{reply.bytes / 1e6:.1f} MB; drops {reply.drops or 'none'}{disk}")
     return 0
 
 

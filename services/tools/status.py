@@ -46,6 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from services.recorder.core import disk_note
     from services.up.monitor import SERVICES, StackMonitor
     from shared.bus import Bus, RequestError
     from shared.manifest import services
@@ -95,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
         said = complaints(monitor.stats.get(name))
         if said:
             print(f"{name}: {said}")
+    recorder = monitor.stats.get("recorder")
+    if recorder is not None and (disk := disk_note(recorder.counters)):
+        print(f"recorder disk: {disk}")
     if backend is not None:
         models = ", ".join(f"{k} {v}" for k, v in backend.model_ids.items())
         print(f"terrain backend: {backend.current} (available: {', '.join(backend.available)})"

@@ -147,6 +147,7 @@ class StackRun:
 
         self.user = GoalSequence(scene.goals if scene else [])   # the user, as rca eval's
         self.recording = None
+        self.recording_error: str | None = None
         self.codes: dict[str, int | None] = {}
         self.inbox: queue.Queue = queue.Queue()
 
@@ -254,7 +255,8 @@ class StackRun:
         try:
             with Bus(self.cfg, "up-operator", stats=False, wait_s=5, identity="operator") as bus:
                 return bus.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0)))
-        except Exception:
+        except Exception as exc:        # the recorder's error reply says why it is not recording
+            self.recording_error = str(exc)
             return None
 
     def stop(self) -> None:
@@ -275,6 +277,8 @@ class StackRun:
                           for r, t, d in episodes]
                    for name, episodes in (("starting", mon.starting), ("stops", mon.stops))},
                 "recording": self.recording.path if self.recording else None,
+                "recording_stopped": (self.recording.stopped if self.recording else None)
+                or self.recording_error,
                 "restarts": {n: c.restarts for n, c in self.sup.children.items()},
                 "exit_codes": self.codes}
 
@@ -283,6 +287,10 @@ class StackRun:
         for line in self.monitor.summary(self.reached, self.t_goal, speed):
             print(f"  {line}")
         rec = self.recording
+        if self.recording_error:
+            print(f"  the recording: {self.recording_error}")
+        if rec is not None and rec.stopped:
+            print(f"  {rec.stopped}: the rest of the run is not recorded")
         if rec is not None and rec.path:
             print(f"  recorded {rec.messages} messages: {rec.path}")
             print(f"    replay it:         rca replay {rec.path}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from services.recorder.core import disk_note
 from services.stack.watch import RunWatch
 from shared import messages as m
 from shared.keys import topic
@@ -153,7 +154,10 @@ class StackMonitor:
         parts = [f"t {self.now * 1e-9:6.1f} s"]
         for s in self.services:
             r = self.rate(s)
-            parts.append(f"{s} {self.health(s, alive)}" + (f" {r:.0f} Hz" if r else ""))
+            note = disk_note(self.stats[s].counters) if s == "recorder" and s in self.stats \
+                else ""
+            parts.append(f"{s} {self.health(s, alive)}" + (f" {r:.0f} Hz" if r else "")
+                         + (f" ({note})" if note else ""))
         ter = self.stats.get("terrain")
         lat = f" p99 {ter.latency_p99_ms:.0f} ms" if ter and ter.latency_p99_ms else ""
         if self.costmaps:

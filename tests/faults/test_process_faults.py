@@ -96,6 +96,71 @@ def test_a_full_disk_stops_the_recording_keeps_the_file_and_the_service(tmp_path
     assert rc == 0
 
 
+def test_the_disk_floor_stops_the_recording_whole_and_says_so(tmp_path, figures):
+    """Promise: at ``[recorder] min_free_gb`` the recorder closes its file whole and says
+    "recording stopped: disk below N GB" in its status reply and its stats (``rca status``
+    shows it), and ``rca record start`` refuses below the floor.  The floor is set 20 MB
+    below the disk's free space at start, so some MB of clouds reach it (or, with the
+    suite writing beside it, less)."""
+    import shutil
+
+    floor_gb = (shutil.disk_usage(tmp_path).free - 20_000_000) / 1e9
+    config = tmp_path / "floor.toml"
+    config.write_text(f"[recorder]\nmin_free_gb = {floor_gb!r}\nflush_interval_s = 0.1\n")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "sessions"
+    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
+                               endpoint], stderr=subprocess.DEVNULL, cwd=ROOT)
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "recorder", "--out", str(out), "--autostart",
+         "--connect", endpoint, "--config", str(config)], stderr=subprocess.PIPE, text=True,
+        cwd=ROOT)
+    try:
+        read_until(recorder.stderr, "recording to")
+        with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
+            pub = bus.publisher("sensors/points", block=True)
+            assert wait_until(lambda: pub.matched, 10)
+
+            def ask(op: str = "status") -> m.RecorderReply:
+                return bus.request("recorder/control", m.RecorderRequest(
+                    header=m.Header(stamp=0), op=op), timeout=2.0)
+
+            rng = np.random.default_rng(0)
+            sent, t0 = 0, time.monotonic()
+            while ask().recording and time.monotonic() - t0 < 60 and sent < 2000:
+                before = ask().bytes
+                for _ in range(10):        # 480 kB, then wait for it to reach the file
+                    pub.put(m.PointCloud(header=m.Header(stamp=sent * 100_000_000),
+                                         points=rng.random((4000, 3), dtype="float32")))
+                    sent += 1
+                assert wait_until(lambda b=before: not ask().recording or ask().bytes > b, 10)
+            reply = ask()
+            assert not reply.recording, "the floor never stopped the recording"
+            assert reply.stopped == f"recording stopped: disk below {floor_gb:.3g} GB"
+            with pytest.raises(RequestError, match=f"cannot record: disk below {floor_gb:.3g} GB"):
+                ask("start")
+            status = subprocess.run([sys.executable, "-m", "services.cli", "status",
+                                     "--connect", endpoint], capture_output=True, text=True,
+                                    cwd=ROOT, timeout=60).stdout
+        recorder.terminate()
+        rc = recorder.wait(timeout=20)
+    finally:
+        for p in (recorder, router):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    [path] = list(out.glob("*.mcap"))
+    meta, _ = read_metadata(path)
+    records = list(read([path]))
+    figures["recorder at its disk floor (20 MB below the free space at start)"] = {
+        "clouds sent": sent, "readable messages": len(records), "said": reply.stopped,
+        "file MB": round(path.stat().st_size / 1e6, 2)}
+    assert "rca.drops" in meta                     # closed as a stop closes it: whole
+    assert len(records) == reply.messages > 0
+    assert f"recorder disk: recording stopped: disk below {floor_gb:.3g} GB" in status
+    assert rc == 0
+
+
 def _connects(cfg, tls: dict | None = None) -> bool:
     conf = zenoh_config(cfg)
     if tls is not None:

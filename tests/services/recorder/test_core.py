@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from services.recorder.config import RecorderSettings
-from services.recorder.core import RecorderCore
+from services.recorder.core import RecorderCore, disk_note
 from shared import messages as m
 from shared.codec import encode
 from shared.mcapio import MAGIC, NotMcapError, info, read, read_metadata, recover
@@ -140,6 +140,34 @@ def test_a_full_disk_is_reported_and_recording_stops(tmp_path):
     for i in range(1, 50):
         core.record(KEY, imu(i), log_time=i * 5_000_000)       # must not raise
     assert not core.recording and "No space left on device" in core.error
+
+
+def test_at_the_disk_floor_the_session_closes_whole_and_none_starts_below_it(tmp_path):
+    core = RecorderCore(RecorderSettings(min_free_gb=2.0), "wheelchair", str(tmp_path))
+    assert core.start({}, now_ns=0, free_bytes=1_500_000_000) is None
+    assert core.error == "disk below 2 GB (1.5 GB free)" and not core.recording
+    path = core.start({}, now_ns=0, free_bytes=5 * 10**9)
+    assert path is not None and core.error is None
+    for i in range(20):
+        core.record(KEY, imu(i), log_time=i * 5_000_000)
+    assert not core.check_disk(2_000_000_000) and core.recording       # at the floor: on
+    assert core.check_disk(1_999_999_999, drops={"odom": 3})
+    assert not core.recording and core.stopped == "recording stopped: disk below 2 GB"
+    meta, _ = read_metadata(path)
+    assert meta["rca.drops"] == {"odom": "3"}                   # closed as a stop closes it
+    assert len(list(read([path]))) == 20
+    assert not core.check_disk(0)                               # said once, when it stopped
+    assert core.start({}, now_ns=10**9, free_bytes=3 * 10**9) is not None
+    assert core.stopped is None
+
+
+def test_the_disk_in_a_few_words_from_the_recorders_counters():
+    assert disk_note({"recording": 1, "disk_free_mb": 12_345, "minutes_left": 186,
+                      "disk_floor_mb": 1000}) == "12.3 GB free, 3.1 h left"
+    assert disk_note({"recording": 1, "disk_free_mb": 12_345}) == "12.3 GB free"
+    assert disk_note({"recording": 0, "disk_free_mb": 800, "stopped_at_floor": 1,
+                      "disk_floor_mb": 1000}) == "recording stopped: disk below 1 GB"
+    assert disk_note({"recording": 0, "disk_free_mb": 12_345}) == ""
 
 
 def test_a_file_that_is_not_mcap_is_refused_and_one_that_crashed_as_it_opened_is_empty(tmp_path):

@@ -65,6 +65,18 @@ def test_the_status_line_and_summary_say_what_runs():
     assert mon.summary(True, 12.5)[0] == "goal reached after 12.5 s of sim time"
 
 
+def test_the_status_line_says_what_the_recorders_disk_holds_and_why_it_stopped():
+    mon = StackMonitor(services=("recorder",))
+
+    def recorder(**counters) -> m.Stats:
+        return m.Stats(header=m.Header(stamp=10**9), service="recorder", interval_s=1.0,
+                       keys={}, counters={"disk_floor_mb": 1000, **counters})
+    mon.on(recorder(recording=1, disk_free_mb=40_200, minutes_left=170))
+    assert "recorder up (40.2 GB free, 2.8 h left)" in mon.line(alive={"recorder"})
+    mon.on(recorder(recording=0, disk_free_mb=990, stopped_at_floor=1))
+    assert "recorder up (recording stopped: disk below 1 GB)" in mon.line(alive={"recorder"})
+
+
 def _service_stats(service: str, stamp_s: float, key: str, rate: float) -> m.Stats:
     return m.Stats(header=m.Header(stamp=int(stamp_s * 1e9)), service=service, interval_s=1.0,
                    keys={key: m.KeyStats(rate_hz=rate)})
