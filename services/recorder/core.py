@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 
 from services.recorder.config import RecorderSettings
+from shared import messages as m
+from shared.codec import DecodeError, decode, encode
 from shared.keys import matches
 from shared.mcapio import SessionWriter
 
@@ -25,6 +27,7 @@ class RecorderCore:
         self.vehicle = vehicle
         self.out_dir = Path(out_dir or settings.out_dir)
         self.prefix = f"rca/{vehicle}/"
+        self._image_key = self.prefix + "sensors/camera/image"
         self.writer: SessionWriter | None = None
         self.files: list[Path] = []
         self.session_meta: dict[str, str] = {}
@@ -125,6 +128,8 @@ class RecorderCore:
         w = self.writer
         if w is None:
             return
+        if key == self._image_key and self.s.jpeg_quality is not None:
+            payload = self._as_jpeg(payload, self.s.jpeg_quality)
         try:
             if not w.add(key, payload, log_time):
                 self.invalid += 1
@@ -132,6 +137,17 @@ class RecorderCore:
             self.tick(log_time)
         except OSError as exc:
             self._fail(f"writing {w.path} failed: {exc.strerror or exc}")
+
+    @staticmethod
+    def _as_jpeg(payload: bytes, quality: int) -> bytes:
+        """A raw frame as the JPEG of ``quality`` a driver's compressed topic would carry
+        (the same header); a JPEG one, or one that does not decode (recorded as it came,
+        flagged), unchanged."""
+        try:
+            image = decode(m.Image, payload)
+        except DecodeError:
+            return payload
+        return payload if image.encoding == "jpeg" else encode(image.to_jpeg(quality))
 
     def tick(self, now_ns: int) -> None:
         """Flush a chunk every ``flush_interval_s``; split by size or duration."""
