@@ -1,6 +1,7 @@
 """A day on the vehicle, compressed: the whole stack on the secure bus with recording, goals
 back and forth, a random service killed (SIGKILL) every ``--kill-every`` seconds (each of the
-four once a round, in a random order), and the estop engaged and released once half-way.
+four once a round, in a random order), and the estop engaged and released once half-way
+(between two kills).
 
     python -m bench.soak [--minutes 30] [--kill-every 90] [--scenario scene5_gravel]
                          [--seed 0] [--json FILE]
@@ -18,7 +19,9 @@ is sent it again.  At the end it prints:
   run's), the growth between;
 - the recording: its parts, whether each reads back, and the gaps in it (sim time without
   ground truth), each beside the kill it follows;
-- goals reached, and what the base and the planner said to the estop.
+- goals reached, and what the base and the planner said to the estop;
+- how ``rca up`` stopped on SIGINT at the end: its exit code, and whether every process
+  went (the recording's last part then ends cleanly).
 
 ``--json FILE`` writes the same as JSON (the suite's short soak reads it).
 """
@@ -195,6 +198,7 @@ class Soak:
         self.memory: dict[int, dict] = {}         # pid: service, start, rss at 1 min, last
         self._goal_i, self._goal_sent = 0, 0.0
         self._order: list[str] = []
+        self.stopped: dict = {}
 
     # --- the run --------------------------------------------------------------------------
 
@@ -216,13 +220,18 @@ class Soak:
                 finally:
                     self.eyes.close()
         finally:
-            if up.poll() is None:
+            if up.poll() is None:           # SIGINT, as a user stops it
                 up.send_signal(signal.SIGINT)
                 try:
                     up.wait(timeout=60)
                 except subprocess.TimeoutExpired:
                     up.kill()
+                    up.wait()
             log.close()
+        text = (self.out / "up.log").read_text()
+        self.stopped = {"rca up exit code": up.returncode,
+                        "every process stopped": "every process stopped" in text,
+                        "left running": sorted(stack_pids(self.endpoint))}
         return self.report()
 
     def _wait_up(self, up) -> None:
@@ -237,7 +246,7 @@ class Soak:
         goals, estops = user.publisher("goal", block=True), user.publisher("estop", block=True)
         t0 = time.monotonic()
         next_kill = t0 + self.args.kill_every
-        estop_at = t0 + seconds / 2
+        estop_at = t0 + seconds / 2 + self.args.kill_every / 2      # half-way between kills
         while (now := time.monotonic()) - t0 < seconds:
             self._sample_memory(now - t0)
             self._goal(goals, now)
@@ -322,11 +331,14 @@ class Soak:
         engaged = self.eyes.now()
         estops.put(m.EStop(header=m.Header(stamp=engaged), engaged=True, reason="soak"))
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 10 and not (base() and self.eyes.speed() < STILL):
+
+        def planner() -> str | None:
+            last = self.eyes.last_status()
+            return last[3] if last else None
+        while time.monotonic() - t0 < 10 and not (
+                base() and self.eyes.speed() < STILL and planner() == "estop engaged"):
             time.sleep(0.1)
-        last = self.eyes.last_status()
-        self.estop = {"base says engaged": bool(base()),
-                      "planner says": last[3] if last else None,
+        self.estop = {"base says engaged": bool(base()), "planner says": planner(),
                       "at rest after s": round(time.monotonic() - t0, 2)}
         time.sleep(2.0)
         estops.put(m.EStop(header=m.Header(stamp=self.eyes.now()), engaged=False,
@@ -371,7 +383,7 @@ class Soak:
                     "at_1_min_mb": round(e["at_1_min"], 1), "last_mb": round(e["last"], 1),
                     "growth_mb": round(e["last"] - e["at_1_min"], 1)})
         return {"minutes": self.args.minutes, "kill_every_s": self.args.kill_every,
-                "goals_reached": self.reached, "estop": self.estop,
+                "goals_reached": self.reached, "estop": self.estop, "stop": self.stopped,
                 "kills": [{k: v for k, v in kill.items()
                            if k not in ("wall", "new_at", "back_stamp")} for kill in self.kills],
                 "services": services, "memory": memory,
@@ -406,6 +418,7 @@ def print_report(r: dict) -> None:
         print(f"    gap of {gap['seconds']} s at {gap['from_s']} s, after the kill of "
               f"{gap['after kill of']}")
     print(f"  estop: {r['estop']}")
+    print(f"  at the end (SIGINT): {r['stop']}")
 
 
 def main() -> int:

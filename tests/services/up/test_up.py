@@ -104,20 +104,3 @@ def test_a_killed_terrain_service_stops_the_chair_is_restarted_and_driving_resum
         expected = curve.step(0.0, 1.0 / s.rate_hz, s.stop_accel, s.stop_jerk)
         assert cmd.twist.linear.x <= expected + 0.02
     assert "restarted (1/3)" in up.log()
-
-
-def test_sigint_stops_every_process_and_closes_the_recording(tmp_path, endpoint):
-    with Up(tmp_path, endpoint, "--backend", "geometric", "--record",
-            str(tmp_path / "rec")) as up:
-        assert wait_until(lambda: set(stack_pids(endpoint)) >= {"router", "estimator",
-                                                                 "terrain", "planner",
-                                                                 "recorder", "sim"}, 20)
-        assert wait_until(lambda: len(up.watch.costmaps) > 5, 30)
-        up.proc.send_signal(signal.SIGINT)
-        assert up.proc.wait(timeout=60) == 130
-    assert wait_until(lambda: not stack_pids(endpoint), 5), stack_pids(endpoint)
-    [path] = list((tmp_path / "rec").glob("*.mcap"))
-    _, complete = read_metadata(path)
-    assert complete
-    assert info([path]).channels
-    assert "every process stopped" in up.log()
