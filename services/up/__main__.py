@@ -341,6 +341,10 @@ def run(args: argparse.Namespace) -> int:
                        and s.launch(args) is not None]
             for who in dict.fromkeys(["router", "user", "operator", *started]):
                 identity_files(args.secure, who, cfg.vehicle_id)
+        if args.secure and args.router and not args.router.startswith(("tls/", "quic/")):
+            raise ValueError(f"--secure links are TLS: the router needs a tls/ endpoint "
+                             f"(--router tls/{args.router.split('/', 1)[-1]}), not "
+                             f"{args.router}")
         endpoint = SECURE_ROUTER if args.secure else DEFAULT_ROUTER
         if args.router is None and listening(endpoint):
             raise ValueError(f"a router this run did not start listens on {endpoint}; "

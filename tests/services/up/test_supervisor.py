@@ -213,6 +213,18 @@ def test_rca_up_secure_checks_every_identity_it_will_start_before_starting(tmp_p
     assert "no certificate and key of 'sim'" in capsys.readouterr().err
 
 
+def test_rca_up_secure_refuses_a_router_that_is_not_tls(tmp_path, capsys):
+    """A ``tcp/`` router on the secure bus: every service connected and none came up, and
+    all it said was "services not up after 60 s"; now it is refused before starting."""
+    from services.cli import main
+    from shared import security
+    security.init_certs(tmp_path / "vehicle", sim=True)
+    assert main(["up", "--secure", str(tmp_path / "vehicle"), "--router",
+                 "tcp/127.0.0.1:17999", "--duration", "1"]) == 2
+    assert "--secure links are TLS: the router needs a tls/ endpoint (--router " \
+        "tls/127.0.0.1:17999), not tcp/127.0.0.1:17999" in capsys.readouterr().err
+
+
 def test_the_summary_says_what_the_learner_learnt():
     """``rca up --adapt``: a short drive may pair too few patches for a model; the summary
     says how many it learnt and why no model came (nothing said so before)."""
