@@ -40,8 +40,10 @@ check: $(STAMP)
 	$(PY) -m mypy
 	$(PY) -m pytest -q -n auto --dist loadfile -m "not integration and not slow"
 
+# every benchmark but the soak, which runs half an hour on its own: python -m bench.soak
 bench: $(STAMP)
 	@set -e; for f in bench/[a-z]*.py; do \
+		test $$f = bench/soak.py && continue; \
 		echo "== $$f"; $(PY) -m bench.$$(basename $$f .py); done
 
 # the shipped models: two simulated training drives, then the paper's settings (~25 min, 2 cores)

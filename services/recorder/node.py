@@ -38,6 +38,8 @@ from shared.logs import RateLimitedLog
 log = logging.getLogger("rca.recorder")
 
 RATE_WINDOW_NS = 60 * 10**9     # the hours left are reckoned at the last minute's rate
+QUIET_S = 0.3                   # closing: the keys this quiet, the publishers are gone
+CLOSE_WAIT_S = 3.0              # ...and no longer than this for it
 
 
 def recorded_keys() -> list[str]:
@@ -64,6 +66,7 @@ class RecorderNode:
         self._max_bytes = int(self.settings.queue_mb * 1e6)
         self.drops: dict[str, int] = {}
         self._free: int | None = None            # bytes free on the disk, last looked at
+        self._last_sample = 0.0                  # monotonic time of the last one taken
         self._written: deque[tuple[int, int]] = deque()   # (time, bytes written) this minute
         self._stop = False
         self._errors = RateLimitedLog(log)
@@ -90,6 +93,7 @@ class RecorderNode:
                 self.drops[name] = self.drops.get(name, 0) + 1
                 return
             self._queue.append((key, payload, time.time_ns()))   # log_time: receive time
+            self._last_sample = time.monotonic()
             self._queued_bytes += len(payload)
             self._cond.notify_all()
 
@@ -224,6 +228,13 @@ class RecorderNode:
                                        timeout)
 
     def close(self) -> None:
+        """The service stops (SIGTERM: ``rca up`` stops it last, after the publishers): what
+        they sent before they went is still coming in, so it is taken until the keys have
+        been quiet for ``QUIET_S`` (``CLOSE_WAIT_S`` at most), then the file is closed."""
+        deadline = time.monotonic() + CLOSE_WAIT_S
+        while self._accepting and time.monotonic() < deadline and \
+                time.monotonic() - self._last_sample < QUIET_S:
+            time.sleep(QUIET_S / 4)
         self._stop_session()
         with self._cond:
             self._stop = True

@@ -153,7 +153,7 @@ def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("faults")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Up(tmp, endpoint, "--backend", "geometric", "--record", str(tmp / "rec"),
-            "--restarts", "10", scene=SCENE, timeout=900) as up:
+            "--restarts", "30", scene=SCENE, timeout=900) as up:
         eyes = Eyes(endpoint)
         try:
             assert wait_until(lambda: len(eyes.msgs("sim/ground_truth")) > 10, 30)
