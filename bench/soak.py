@@ -42,6 +42,7 @@ import time
 from functools import partial
 from pathlib import Path
 
+from fixtures.loopback import stack_pids
 from shared import geometry
 from shared import messages as m
 from shared.bus import Bus, RequestError
@@ -56,22 +57,6 @@ WATCHED = ("cmd_vel", "terrain/costmap", "state", "stats/*", "planner/status",
 STILL = 0.05          # m/s: the chair stands, when it turns slower than
 TURNING = 0.05        # rad/s
 GAP_S = 0.1           # s of sim time without ground truth in the recording: a gap (50 Hz)
-
-
-def stack_pids(endpoint: str) -> dict[str, int]:
-    """The stack's processes by service, found by the router endpoint on their command lines."""
-    out = {}
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            args = [a.decode(errors="replace")
-                    for a in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")]
-        except OSError:
-            continue
-        if "services.cli" in args and any(endpoint in a for a in args):
-            i = args.index("services.cli")
-            if len(args) > i + 1 and args[i + 1] != "up":
-                out[args[i + 1]] = int(pid)
-    return out
 
 
 def rss_mb(pid: int) -> float | None:

@@ -3,15 +3,17 @@ and the test's own view of the bus."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
+from fixtures.loopback import stack_pids
 from services.stack.watch import RunWatch, watch_on
 from shared.bus import Bus
 from tests.conftest import loopback_config, wait_until
+
+__all__ = ["Up", "Watch", "stack_pids"]
 
 SCENE = str(Path(__file__).parent / "data" / "short_drive.toml")
 ROOT = Path(__file__).parents[1]
@@ -49,24 +51,6 @@ class Up:
         if self.watch:
             self.watch.close()
         self._log.close()
-
-
-def stack_pids(endpoint) -> dict[str, int]:
-    """The stack's processes, found by the router endpoint on their command lines."""
-    out = {}
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        args = [c.decode(errors="replace") for c in cmd]
-        if "services.cli" in args and any(endpoint in a for a in args):
-            i = args.index("services.cli")
-            if len(args) > i + 1 and args[i + 1] != "up":
-                out[args[i + 1]] = int(pid)
-    return out
 
 
 class Watch:

@@ -3,6 +3,7 @@ the secure bus."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import resource
@@ -32,18 +33,31 @@ def _limit_file_size() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT, LIMIT))
 
 
-def test_a_full_disk_stops_the_recording_keeps_the_file_and_the_service(tmp_path, figures):
-    """Promise: when the disk is full, recording stops and says why; what was written stays
-    readable; the recorder keeps answering (and exits 0 when told to stop)."""
+@contextlib.contextmanager
+def _recorder_on_a_router(out, *extra: str, **popen):
+    """A router and ``rca recorder --autostart`` on it as processes, recording into ``out``:
+    yields (endpoint, the recorder's process) once it records; both killed at the end if
+    still running."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
                                endpoint], stderr=subprocess.DEVNULL, cwd=ROOT)
     recorder = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "recorder", "--out", str(tmp_path),
-         "--autostart", "--connect", endpoint], stderr=subprocess.PIPE, text=True, cwd=ROOT,
-        preexec_fn=_limit_file_size)
+        [sys.executable, "-m", "services.cli", "recorder", "--out", str(out), "--autostart",
+         "--connect", endpoint, *extra], stderr=subprocess.PIPE, text=True, cwd=ROOT, **popen)
     try:
         read_until(recorder.stderr, "recording to")
+        yield endpoint, recorder
+    finally:
+        for p in (recorder, router):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_a_full_disk_stops_the_recording_keeps_the_file_and_the_service(tmp_path, figures):
+    """Promise: when the disk is full, recording stops and says why; what was written stays
+    readable; the recorder keeps answering (and exits 0 when told to stop)."""
+    with _recorder_on_a_router(tmp_path, preexec_fn=_limit_file_size) as (endpoint, recorder):
         with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
             pub = bus.publisher("sensors/points", block=True)
             assert wait_until(lambda: pub.matched, 10)
@@ -81,11 +95,6 @@ def test_a_full_disk_stops_the_recording_keeps_the_file_and_the_service(tmp_path
                 still = str(exc)
         recorder.terminate()
         rc = recorder.wait(timeout=20)
-    finally:
-        for p in (recorder, router):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
     [path] = list(tmp_path.glob("*.mcap"))
     records = list(read([path]))
     figures["recorder disk full (a 4 MB file-size limit)"] = {
@@ -107,16 +116,8 @@ def test_the_disk_floor_stops_the_recording_whole_and_says_so(tmp_path, figures)
     floor_gb = (shutil.disk_usage(tmp_path).free - 20_000_000) / 1e9
     config = tmp_path / "floor.toml"
     config.write_text(f"[recorder]\nmin_free_gb = {floor_gb!r}\nflush_interval_s = 0.1\n")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "sessions"
-    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen",
-                               endpoint], stderr=subprocess.DEVNULL, cwd=ROOT)
-    recorder = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "recorder", "--out", str(out), "--autostart",
-         "--connect", endpoint, "--config", str(config)], stderr=subprocess.PIPE, text=True,
-        cwd=ROOT)
-    try:
-        read_until(recorder.stderr, "recording to")
+    with _recorder_on_a_router(out, "--config", str(config)) as (endpoint, recorder):
         with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
             pub = bus.publisher("sensors/points", block=True)
             assert wait_until(lambda: pub.matched, 10)
@@ -126,8 +127,8 @@ def test_the_disk_floor_stops_the_recording_whole_and_says_so(tmp_path, figures)
                     header=m.Header(stamp=0), op=op), timeout=2.0)
 
             rng = np.random.default_rng(0)
-            sent, t0 = 0, time.monotonic()
-            while ask().recording and time.monotonic() - t0 < 60 and sent < 2000:
+            sent = 0
+            while ask().recording and sent < 2000:      # 96 MB at most
                 before = ask().bytes
                 for _ in range(10):        # 480 kB, then wait for it to reach the file
                     pub.put(m.PointCloud(header=m.Header(stamp=sent * 100_000_000),
@@ -144,11 +145,6 @@ def test_the_disk_floor_stops_the_recording_whole_and_says_so(tmp_path, figures)
                                     cwd=ROOT, timeout=60).stdout
         recorder.terminate()
         rc = recorder.wait(timeout=20)
-    finally:
-        for p in (recorder, router):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
     [path] = list(out.glob("*.mcap"))
     meta, _ = read_metadata(path)
     records = list(read([path]))
