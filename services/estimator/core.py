@@ -9,7 +9,9 @@ publish.
   interpolated (lerp, slerp) to the stamp.  Without odometry the orientation
   comes from a complementary filter (gyro integration, tilt corrected toward
   the accelerometer's gravity), started from the last odometry orientation,
-  the position is held, and ``orientation_source`` says ``imu_filter``.
+  the position is held, and ``orientation_source`` says ``imu_filter``.  At the
+  start, samples older than the first odometry are dropped (``imu_before_odometry``):
+  a restart joins a drive under way, and no pose is known for them.
 - **Gyro bias** is estimated while the vehicle stands still: low gyro and
   accelerometer spread over 0.5 s, a small mean rate, and odometry (when there
   is any) at rest.
@@ -98,8 +100,9 @@ class EstimatorCore:
         self._position = (0.0, 0.0, 0.0)
         self._next_comfort: int | None = None
         self.counters = {"imu_dropped_nonfinite": 0, "imu_out_of_order": 0,
-                         "odom_out_of_order": 0, "states_from_filter": 0, "spectrum_gaps": 0,
-                         "rate_mismatches": 0, "bias_updates": 0}
+                         "odom_out_of_order": 0, "imu_before_odometry": 0,
+                         "states_from_filter": 0, "spectrum_gaps": 0, "rate_mismatches": 0,
+                         "bias_updates": 0}
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -175,6 +178,12 @@ class EstimatorCore:
             if pose is None and live and (newest_odom is None or newest_odom < imu.header.stamp):
                 break          # odometry for this stamp is still to come
             self._pending.popleft()
+            if pose is None and newest_odom is not None and self._last_processed < 0:
+                # older than the first odometry, at the start (a restart joins a drive
+                # under way): no pose is known for it, and a state held at the origin
+                # would put the vehicle metres from where it is
+                self.counters["imu_before_odometry"] += 1
+                continue
             out += self._process(imu, pose)
         return out
 

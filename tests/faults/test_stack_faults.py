@@ -3,6 +3,7 @@ system promises, checks it, and records what it measured (``docs/reliability.md`
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -348,3 +349,28 @@ def test_ten_terrain_restarts_leave_the_readers_shared_memory_where_it_was(stack
     assert {s: stack_pids(up.endpoint).get(s) for s in readers} == readers   # same readers
     for s in readers:
         assert after[s] - first[s] <= 10, (s, first[s], after[s])
+
+
+def test_estimator_restarts_while_driving_keep_the_state_where_the_chair_is(stack, figures):
+    """Promise: a restarted estimator joins the drive under way.  Its state is where the
+    chair is from its first message on (IMU older than its first odometry has no pose and is
+    dropped); before, the first few states sat at the origin, 28 m away, and the planner
+    then found every path blocked."""
+    up, eyes = stack
+    eyes.drive()
+    t0 = time.monotonic()
+    back = [_kill_and_wait(up, eyes, "estimator", "state") for _ in range(3)]
+    eyes.drive()               # still driving after the last restart, toward a new goal
+    truth = eyes.msgs("sim/ground_truth", t0)
+    stamps = np.array([t.header.stamp for t in truth])
+    where = np.array([xy(t) for t in truth])
+    off = []
+    for s in eyes.msgs("state", t0):
+        i = min(int(np.searchsorted(stamps, s.header.stamp)), len(stamps) - 1)
+        off.append(math.dist((s.position.x, s.position.y), where[i]))
+    blocked = [s for s in eyes.msgs("planner/status", t0) if s.reason == "every path is blocked"]
+    figures["three kill -9s of the estimator while driving"] = {
+        "state back after s": back, "largest state-to-truth distance m": round(max(off), 3),
+        "'every path is blocked'": len(blocked)}
+    assert max(off) < 0.5, max(off)
+    assert not blocked

@@ -205,4 +205,26 @@ def test_one_imu_stamped_an_hour_ahead_does_not_end_the_state():
     later = of(run(core, ride[half:]), m.VehicleState)
     imu_after = [x for x in ride[half:] if isinstance(x, m.Imu)]
     assert core.counters["time_jumps"] == 1
-    assert len(later) >= len(imu_after) - 2            # state again from the next sample on
+    # state again from the first sample the next odometry covers (50 Hz: 4 samples wait)
+    assert core.counters["imu_before_odometry"] <= 4
+    assert len(later) >= len(imu_after) - 2 - core.counters["imu_before_odometry"]
+
+
+def test_a_restart_mid_drive_drops_the_imu_older_than_the_first_odometry():
+    """A restarted estimator joins a drive under way: the IMU samples that come before the
+    first odometry have no pose, and a state held at the origin for them would jump the
+    vehicle 20 m (the planner then found every path blocked)."""
+    ride = Ride(seconds=3.0, speed=1.0)
+    joined = ride.start_ns + 2_003_000_000        # 2.003 s in: odometry next at 2.02 s
+    msgs = [x for x in ride.messages() if x.header.stamp >= joined]
+    first_odom = next(x.header.stamp for x in msgs if isinstance(x, m.Odometry))
+    early = sum(isinstance(x, m.Imu) and x.header.stamp < first_odom for x in msgs)
+    assert early >= 3
+    core = EstimatorCore()
+    states = of(run(core, msgs), m.VehicleState)
+    assert core.counters["imu_before_odometry"] == early
+    assert states[0].header.stamp >= first_odom
+    for s in states:
+        t = (s.header.stamp - ride.start_ns) * 1e-9
+        assert s.position.x == pytest.approx(t, abs=1e-9)
+        assert s.orientation_source == "odometry"
