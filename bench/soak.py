@@ -15,8 +15,10 @@ is sent it again.  At the end it prints:
 - per service: restarts, and for each kill the seconds until its output was back (the
   recorder: its stats) and the seconds of sim time the chair stood (neither moving nor
   turning) from the kill until the planner drove again after it;
-- per service: resident memory one minute into each process's life and at its end (or the
-  run's), the growth between;
+- per service: each process's resident memory, its largest in the second minute of its life
+  against its largest in its last minute (or the run's), for the processes that lived two
+  minutes: a peak against a peak, where one sample reads low at a moment with an empty
+  queue;
 - the recording: its parts, whether each reads back, and the gaps in it (sim time without
   ground truth), each beside the kill it follows;
 - goals reached, and what the base and the planner said to the estop;
@@ -57,6 +59,7 @@ WATCHED = ("cmd_vel", "terrain/costmap", "state", "stats/*", "planner/status",
 STILL = 0.05          # m/s: the chair stands, when it turns slower than
 TURNING = 0.05        # rad/s
 GAP_S = 0.1           # s of sim time without ground truth in the recording: a gap (50 Hz)
+MEMORY_EVERY_S = 5.0  # s between samples of every process's resident memory
 
 
 def rss_mb(pid: int) -> float | None:
@@ -337,19 +340,17 @@ class Soak:
         self.estop["stamps"] = (engaged, self.eyes.now())
 
     def _sample_memory(self, at_s: float) -> None:
-        """Every process's resident memory, every few seconds: one minute into its life and
-        its newest."""
-        if at_s - getattr(self, "_sampled", -10.0) < 5.0:
+        """Every process's resident memory, every few seconds, with its age."""
+        if at_s - getattr(self, "_sampled", -10.0) < MEMORY_EVERY_S:
             return
         self._sampled = at_s
         for service, pid in stack_pids(self.endpoint).items():
             mb = rss_mb(pid)
             if mb is None:
                 continue
-            entry = self.memory.setdefault(pid, {"service": service, "start_s": at_s})
-            if at_s - entry["start_s"] >= 60 and "at_1_min" not in entry:
-                entry["at_1_min"] = mb
-            entry["last"], entry["last_s"] = mb, at_s
+            entry = self.memory.setdefault(pid, {"service": service, "start_s": at_s,
+                                                 "samples": []})
+            entry["samples"].append((at_s - entry["start_s"], mb))
 
     # --- the report -----------------------------------------------------------------------
 
@@ -362,11 +363,14 @@ class Soak:
             s["stood_s"].append(k.get("stood_s"))
         memory: dict[str, list[dict]] = {}
         for pid, e in self.memory.items():
-            if "at_1_min" in e:
-                memory.setdefault(e["service"], []).append({
-                    "pid": pid, "lived_s": round(e["last_s"] - e["start_s"]),
-                    "at_1_min_mb": round(e["at_1_min"], 1), "last_mb": round(e["last"], 1),
-                    "growth_mb": round(e["last"] - e["at_1_min"], 1)})
+            lived = e["samples"][-1][0]
+            if lived < 120:
+                continue
+            second = max(mb for age, mb in e["samples"] if 60 <= age < 120)
+            last = max(mb for age, mb in e["samples"] if age >= lived - 60)
+            memory.setdefault(e["service"], []).append({
+                "pid": pid, "lived_s": round(lived), "second_minute_mb": round(second, 1),
+                "last_minute_mb": round(last, 1), "growth_mb": round(last - second, 1)})
         return {"minutes": self.args.minutes, "kill_every_s": self.args.kill_every,
                 "goals_reached": self.reached, "estop": self.estop, "stop": self.stopped,
                 "kills": [{k: v for k, v in kill.items()
@@ -388,11 +392,12 @@ def print_report(r: dict) -> None:
               + (f"{sum(back) / len(back):5.2f} / {max(back):5.2f}" if back else "  -  ")
               + (f" ({lost} not back)" if lost else "").ljust(16)
               + (f"{sum(still) / len(still):5.2f} / {max(still):5.2f}" if still else "  -"))
-    print("  memory, MB (one minute into a process's life -> its end; the largest growth):")
+    print("  memory, MB (a process's peak in its second minute -> in its last; the largest "
+          "growth):")
     for name, lives in sorted(r["memory"].items()):
         worst = max(lives, key=lambda e: e["growth_mb"])
-        print(f"    {name:<10} {len(lives)} process(es) past a minute; "
-              f"{worst['at_1_min_mb']:.0f} -> {worst['last_mb']:.0f} "
+        print(f"    {name:<10} {len(lives)} process(es) past two minutes; "
+              f"{worst['second_minute_mb']:.0f} -> {worst['last_minute_mb']:.0f} "
               f"({worst['growth_mb']:+.1f}) over {worst['lived_s']} s")
     rec = r["recording"]
     print(f"  recording: {len(rec['parts'])} parts, {rec['covered_s']} s of sim time, "
