@@ -183,7 +183,8 @@ class Soak:
         self.kills: list[dict] = []
         self.reached = 0
         self.estop: dict = {}
-        self.memory: dict[int, dict] = {}         # pid: service, start, rss at 1 min, last
+        self.memory: dict[int, dict] = {}         # pid: service, start, samples (age, MB)
+        self.up_pid: int | None = None
         self._goal_i, self._goal_sent = 0, 0.0
         self._order: list[str] = []
         self.stopped: dict = {}
@@ -199,6 +200,7 @@ class Soak:
              self.endpoint, "--secure", str(self.certs), "--record", str(self.out / "rec"),
              "--restarts", "1000", "--timeout", str(seconds + 300), "--duration",
              str(seconds + 600)], stdout=log, stderr=subprocess.STDOUT)
+        self.up_pid = up.pid         # the supervisor and its monitor, a process of their own
         try:
             self._wait_up(up)
             with Bus(self.cfg, "soak-user", stats=False, wait_s=30, identity="user") as user:
@@ -344,7 +346,10 @@ class Soak:
         if at_s - getattr(self, "_sampled", -10.0) < MEMORY_EVERY_S:
             return
         self._sampled = at_s
-        for service, pid in stack_pids(self.endpoint).items():
+        pids = stack_pids(self.endpoint)
+        if self.up_pid is not None:
+            pids["rca up"] = self.up_pid
+        for service, pid in pids.items():
             mb = rss_mb(pid)
             if mb is None:
                 continue

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.stack.watch import RunWatch, watch_on, wheel_share
+from services.stack.watch import RunWatch, watch_on
 from shared import messages as m
 from shared.comfort import ride_measures, session_pmi, vdv, weighted_rms
 
@@ -162,7 +162,7 @@ def result_of(scene, backend: str, seed: int, transport: str, run: RunWatch) -> 
                                                                            run.trajectory),
         peak_accel=round(accel, 3), peak_jerk=round(jerk, 3), status=run.status,
         ride=ride, ride_by_terrain=by_terrain(imu, run.terrain),
-        wheel_share=wheel_share(run.world, run.poses),
+        wheel_share=run.wheel_share(),
         trajectory=[(round(x, 3), round(y, 3)) for x, y in run.trajectory])
 
 

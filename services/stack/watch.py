@@ -22,6 +22,7 @@ from shared import messages as m
 from shared.wiring import CoreNode, Input
 
 TRAIL_M = 0.05       # a run's trajectory: a point wherever the chair has gone this far
+WHEEL_CHUNK = 500    # ground-truth poses counted into the wheel share at a time (10 s)
 
 
 def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float) -> None:
@@ -30,10 +31,10 @@ def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float)
         trajectory.append((x, y))
 
 
-def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, float]:
-    """Share of the ground-truth samples (x, y, yaw) with a wheel of the chair on
-    each terrain class (a sample counts for each class under any of its four wheels): a
-    castor on gravel counts though the chair's centre is on asphalt."""
+def wheel_counts(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, int]:
+    """How many of the ground-truth samples (x, y, yaw) have a wheel of the chair on each
+    terrain class (a sample counts for each class under any of its four wheels): a castor on
+    gravel counts though the chair's centre is on asphalt."""
     p = np.asarray(poses, float).reshape(-1, 3)
     if not len(p):
         return {}
@@ -43,18 +44,28 @@ def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, 
     wy = p[:, 1:2] + s * wheels[:, 0] + c * wheels[:, 1]
     kinds = np.array([[world.classes[world.region_index(x, y)] for x, y in zip(xs, ys)]
                       for xs, ys in zip(wx, wy)])
-    return {str(k): round(float(np.mean((kinds == k).any(axis=1))), 4)
-            for k in sorted(set(kinds.ravel()))}
+    return {str(k): int((kinds == k).any(axis=1).sum()) for k in set(kinds.ravel())}
+
+
+def wheel_share(world: World, poses, chassis: Chassis = Chassis()) -> dict[str, float]:
+    """Share of the samples with a wheel on each class (:func:`wheel_counts`)."""
+    return _shares(wheel_counts(world, poses, chassis), len(poses))
+
+
+def _shares(counts: dict[str, int], samples: int) -> dict[str, float]:
+    return {k: round(counts[k] / samples, 4) for k in sorted(counts)}
 
 
 class RunWatch:
     """One run, from the stack's messages.
 
-    From the ground truth: the trajectory (``extend_trajectory``), the pose (x, y, yaw) and
-    the terrain class under the chair at each sample, the sim's curb contacts, the sensor
-    time; from the planner's status the newest ``state: reason``; with ``ride`` (the
-    evaluation's measures, left out by a long-running monitor) every IMU-rate state as
-    (stamp, accel z, wx, wy, wz) and every command as (stamp, v, w).  ``keep``: more keys
+    From the ground truth: the trajectory (``extend_trajectory``), on a ``world`` the wheel
+    share (``wheel_share()``, counted as the poses come, so a monitor that runs all day
+    holds counts, not a day of 50 Hz poses), the sim's curb contacts, the sensor time; from
+    the planner's status the newest ``state: reason``; with ``ride`` (the evaluation's
+    measures, left out by a long-running monitor) the terrain class under the chair at each
+    ground-truth sample, every IMU-rate state as (stamp, accel z, wx, wy, wz) and every
+    command as (stamp, v, w).  ``keep``: more keys
     (a wildcard too) whose messages are kept whole in ``kept[key]``, a test's view.
 
     ``reached`` is set by whoever ran the goals (the user core, ``rca up``'s summary), and
@@ -71,7 +82,9 @@ class RunWatch:
         self.touched = False              # a curb was touched: counted, or held against a step
         self.truth: m.GroundTruth | None = None
         self.trajectory: list[tuple[float, float]] = []
-        self.poses: list[tuple[float, float, float]] = []
+        self._poses: list[tuple[float, float, float]] = []    # not yet counted
+        self._wheels: dict[str, int] = {}
+        self._samples = 0
         self.terrain: list[tuple[int, str]] = []
         self.imu: list[tuple[int, float, float, float, float]] = []
         self.commands: list[tuple[int, float, float]] = []
@@ -84,11 +97,29 @@ class RunWatch:
         self.truth = t
         self.curb_contacts = t.curb_contacts          # the sim's own count
         self.touched |= t.curb_contacts > 0 or t.blocked
-        self.terrain.append((t.header.stamp, t.terrain_class))
-        self.poses.append(geometry.planar(t.pose))
+        if self.ride:
+            self.terrain.append((t.header.stamp, t.terrain_class))
+        if self.world is not None:
+            self._poses.append(geometry.planar(t.pose))
+            if len(self._poses) >= WHEEL_CHUNK:
+                self._count_wheels()
         extend_trajectory(self.trajectory, t.pose.position.x, t.pose.position.y)
         self.seconds = t.header.stamp * 1e-9
         self._keep("sim/ground_truth", t)
+
+    def _count_wheels(self) -> None:
+        assert self.world is not None
+        for k, n in wheel_counts(self.world, self._poses).items():
+            self._wheels[k] = self._wheels.get(k, 0) + n
+        self._samples += len(self._poses)
+        self._poses.clear()
+
+    def wheel_share(self) -> dict[str, float]:
+        """Of the ground-truth samples so far, the share with a wheel on each class (on a
+        ``world``; empty without)."""
+        if self._poses:
+            self._count_wheels()
+        return _shares(self._wheels, self._samples) if self._samples else {}
 
     def on_status(self, st: m.PlannerStatus) -> None:
         self.status = f"{st.state}: {st.reason}"

@@ -163,6 +163,11 @@ class StackRun:
         for phase in ([n for n in self.services if n not in sources], sources):
             if phase:
                 self.sup.start(*phase)
+                if self.scene is not None and self.monitor.run.world is None:
+                    # the summary's wheel share, counted as the run goes; made (1 s for
+                    # scene 5) while the services start, and before the sources do
+                    from services.sim.world import World
+                    self.monitor.run.world = World(self.scene)
                 if not self._wait_alive(bus, phase):
                     return False
         self.say("the stack is up" + (f"; recording into {self.args.record}"
@@ -296,11 +301,8 @@ class StackRun:
             print(f"    replay it:         rca replay {rec.path}")
             print(f"    open in Foxglove:  rca export foxglove {rec.path} "
                   f"{Path(rec.path).with_suffix('')}_foxglove.mcap")
-        if self.scene is not None and self.monitor.run.poses:
-            from services.sim.world import World
-            from services.stack.watch import wheel_share
-
-            share = wheel_share(World(self.scene), self.monitor.run.poses)
+        share = self.monitor.run.wheel_share()
+        if share:
             print("  a wheel on, of the time: "
                   + ", ".join(f"{k} {v:.1%}" for k, v in share.items()))
         if snapshot and self.scene is not None:

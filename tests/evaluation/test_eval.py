@@ -14,6 +14,7 @@ from services.sim import scenario as scenarios
 from services.stack.closed_loop import drive
 from services.stack.watch import wheel_share
 from services.terrain.backends import backend_names
+from shared import geometry
 from shared import messages as m
 from shared.codec import decode
 from shared.comfort import session_pmi
@@ -220,3 +221,28 @@ def test_the_run_watcher_takes_curb_contacts_from_the_sims_count_and_a_point_per
         watched.on_truth(truth(i * 20_000_000, x, 0 if i < 2 else 1))   # never ``blocked``
     assert watched.curb_contacts == 1 and watched.touched
     assert watched.trajectory == [(0.0, 0.0), (0.06, 0.0), (0.2, 0.0)]
+
+
+def test_the_run_watcher_counts_the_wheel_share_as_the_poses_come():
+    """A monitor runs all day: its watcher keeps counts, fewer than ``WHEEL_CHUNK`` poses at a
+    time, and the share is the one of every pose at once."""
+    from services.sim.world import World
+    from services.stack.watch import WHEEL_CHUNK, RunWatch
+
+    world = World(scenarios.load("scene5_gravel"))
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([rng.uniform(0, world.size_x, 2 * WHEEL_CHUNK + 37),
+                             rng.uniform(0, world.size_y, 2 * WHEEL_CHUNK + 37),
+                             rng.uniform(-np.pi, np.pi, 2 * WHEEL_CHUNK + 37)])
+    watch = RunWatch(world, ride=False)
+    held = 0
+    for i, (x, y, yaw) in enumerate(poses):
+        q = m.Quaternion.from_array(geometry.rpy_to_quat(0.0, 0.0, yaw))
+        watch.on_truth(m.GroundTruth(header=m.Header(stamp=i * 20_000_000),
+                                     pose=m.Pose(position=m.Vector3(x=x, y=y, z=0.0),
+                                                 orientation=q),
+                                     terrain_class="asphalt", region=""))
+        held = max(held, len(watch._poses))
+    share = watch.wheel_share()
+    assert share == wheel_share(world, poses) and len(share) >= 3
+    assert held < WHEEL_CHUNK and watch.terrain == []       # no per-sample list kept

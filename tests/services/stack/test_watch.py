@@ -7,7 +7,7 @@ from services.stack.closed_loop import drive
 from services.stack.watch import RunWatch, watch_on
 from tests.conftest import wait_until
 
-FIELDS = ("trajectory", "poses", "terrain", "imu", "commands", "status", "curb_contacts",
+FIELDS = ("trajectory", "terrain", "imu", "commands", "status", "curb_contacts",
           "touched", "seconds")
 
 
@@ -32,8 +32,9 @@ def test_a_run_watched_on_the_bus_is_the_run_watched_in_lock_step(bus_pair):
     assert lockstep.status.startswith("driving")
     assert wait_until(lambda: len(on_bus.kept["state"]) == states, 20)
     assert wait_until(lambda: len(on_bus.commands) == len(lockstep.commands) and
-                      len(on_bus.poses) == len(lockstep.poses), 10)
+                      len(on_bus.terrain) == len(lockstep.terrain), 10)
     # the lock-step driver sets the run's length from the sim's clock, a step past the truth
     lockstep.seconds = lockstep.terrain[-1][0] * 1e-9
     for name in FIELDS:
         assert getattr(on_bus, name) == getattr(lockstep, name), name
+    assert on_bus.wheel_share() == lockstep.wheel_share() != {}

@@ -51,6 +51,7 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
     assert max(b - a for a, b in zip(stamps[first_rca - 5:], stamps[first_rca - 4:])) < 0.45e9
     text = up.log()
     assert "goal reached" in text and "rca replay" in text
+    assert "a wheel on, of the time: " in text       # counted as the run went
     [path] = list((tmp_path / "rec").glob("*.mcap"))
     got = info([path])
     keys = {k.split("/", 2)[2] for k in got.channels}
