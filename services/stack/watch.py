@@ -22,12 +22,14 @@ from shared import messages as m
 from shared.wiring import CoreNode, Input
 
 TRAIL_M = 0.05       # a run's trajectory: a point wherever the chair has gone this far
+TRAIL_POINTS = 20_000   # past this (1 km at TRAIL_M), every other point goes, the spacing doubles
 WHEEL_CHUNK = 500    # ground-truth poses counted into the wheel share at a time (10 s)
 
 
-def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float) -> None:
-    """A point wherever the chair has gone ``TRAIL_M`` from the last one."""
-    if not trajectory or math.hypot(x - trajectory[-1][0], y - trajectory[-1][1]) > TRAIL_M:
+def extend_trajectory(trajectory: list[tuple[float, float]], x: float, y: float,
+                      spacing: float = TRAIL_M) -> None:
+    """A point wherever the chair has gone ``spacing`` from the last one."""
+    if not trajectory or math.hypot(x - trajectory[-1][0], y - trajectory[-1][1]) > spacing:
         trajectory.append((x, y))
 
 
@@ -59,7 +61,8 @@ def _shares(counts: dict[str, int], samples: int) -> dict[str, float]:
 class RunWatch:
     """One run, from the stack's messages.
 
-    From the ground truth: the trajectory (``extend_trajectory``), on a ``world`` the wheel
+    From the ground truth: the trajectory (``extend_trajectory``; a day's drive is thinned
+    past ``TRAIL_POINTS``, which no evaluation run reaches), on a ``world`` the wheel
     share (``wheel_share()``, counted as the poses come, so a monitor that runs all day
     holds counts, not a day of 50 Hz poses), the sim's curb contacts, the sensor time; from
     the planner's status the newest ``state: reason``; with ``ride`` (the evaluation's
@@ -82,6 +85,7 @@ class RunWatch:
         self.touched = False              # a curb was touched: counted, or held against a step
         self.truth: m.GroundTruth | None = None
         self.trajectory: list[tuple[float, float]] = []
+        self._trail_m = TRAIL_M
         self._poses: list[tuple[float, float, float]] = []    # not yet counted
         self._wheels: dict[str, int] = {}
         self._samples = 0
@@ -103,7 +107,11 @@ class RunWatch:
             self._poses.append(geometry.planar(t.pose))
             if len(self._poses) >= WHEEL_CHUNK:
                 self._count_wheels()
-        extend_trajectory(self.trajectory, t.pose.position.x, t.pose.position.y)
+        extend_trajectory(self.trajectory, t.pose.position.x, t.pose.position.y,
+                          self._trail_m)
+        if len(self.trajectory) > TRAIL_POINTS:
+            del self.trajectory[1:-1:2]
+            self._trail_m *= 2
         self.seconds = t.header.stamp * 1e-9
         self._keep("sim/ground_truth", t)
 

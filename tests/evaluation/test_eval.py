@@ -246,3 +246,18 @@ def test_the_run_watcher_counts_the_wheel_share_as_the_poses_come():
     share = watch.wheel_share()
     assert share == wheel_share(world, poses) and len(share) >= 3
     assert held < WHEEL_CHUNK and watch.terrain == []       # no per-sample list kept
+
+
+def test_a_days_trajectory_is_thinned_past_its_bound_and_keeps_its_ends():
+    from services.stack.watch import TRAIL_M, TRAIL_POINTS, RunWatch
+
+    watch = RunWatch(ride=False)
+    steps = int(1.6 * TRAIL_POINTS)                     # 1.6 km at 6 cm a sample
+    for i in range(steps):
+        watch.on_truth(m.GroundTruth(header=m.Header(stamp=i), terrain_class="asphalt",
+                                     region="", pose=m.Pose(position=m.Vector3(x=0.06 * i))))
+    xs = [x for x, _ in watch.trajectory]
+    assert TRAIL_POINTS / 2 <= len(xs) <= TRAIL_POINTS
+    # thinned once: points twice as far apart, the start kept, the newest a step from the end
+    assert xs[0] == 0.0 and 0.06 * (steps - 1) - xs[-1] <= 2 * TRAIL_M + 0.06
+    assert max(np.diff(xs)) <= 4 * TRAIL_M + 0.06
