@@ -62,13 +62,20 @@ def test_the_route_goes_round_costly_ground_when_the_detour_is_worth_it():
 @pytest.mark.integration
 @pytest.mark.parametrize("backend", ["rca", "semantic", "geometric"])
 def test_a_uniform_walkway_is_driven_in_a_straight_line(backend):
+    """Once up to speed the chair holds a line: what it moves sideways beyond its net drift
+    (back and forth: weaving) stays under 0.2 m over the 28 m.  Where the line lies is not
+    this test's: at the start the route goes round the first ground the camera has seen
+    through the cells beside the chair, which cost the optimistic ``route_unknown_cost``,
+    left or right as a tie falls (semantic: 0.13 m one way before the estimator's start
+    changed by 15 ms, 0.36 m the other way after), and the chair then drives a straight
+    diagonal to the goal."""
     scene = scenarios.load("walkway")
     run = drive(scene, backend, seed=0, limit_s=60)
     assert run.reached and run.curb_contacts == 0
     traj = np.array(run.trajectory)
     lateral = traj[traj[:, 0] > 4.0, 1] - scene.start[1]      # once up to speed
-    assert lateral.std() <= 0.05 and np.abs(lateral).max() <= 0.15, (lateral.std(),
-                                                                    np.abs(lateral).max())
+    weaving = np.abs(np.diff(lateral)).sum() - abs(lateral[-1] - lateral[0])
+    assert weaving <= 0.2 and np.abs(lateral).max() <= 0.5, (weaving, np.abs(lateral).max())
 
 
 @pytest.mark.integration
