@@ -11,7 +11,8 @@ file's metadata at close.
 
 A stop stops taking samples, then waits until the writer has written every
 queued and in-flight one (the writer signals the condition after each batch),
-then closes the file: nothing accepted is lost.
+then closes the file: nothing accepted is lost.  A disk too slow to write them within
+``STOP_WAIT_S`` loses the ones still queued, and they are counted with the drops.
 
 The writer looks at the disk's free space after each batch: at ``[recorder]
 min_free_gb`` the session closes whole and says "recording stopped: disk below N GB"
@@ -40,6 +41,7 @@ log = logging.getLogger("rca.recorder")
 RATE_WINDOW_NS = 60 * 10**9     # the hours left are reckoned at the last minute's rate
 QUIET_S = 0.3                   # closing: the keys this quiet, the publishers are gone
 CLOSE_WAIT_S = 3.0              # ...and no longer than this for it
+STOP_WAIT_S = 5.0               # a stop waits this long for the queue to be written
 
 
 def recorded_keys() -> list[str]:
@@ -89,13 +91,16 @@ class RecorderNode:
             if not self._accepting:
                 return
             if self._queued_bytes + len(payload) > self._max_bytes:
-                name = key[len(self.core.prefix):]
-                self.drops[name] = self.drops.get(name, 0) + 1
+                self._drop(key)
                 return
             self._queue.append((key, payload, time.time_ns()))   # log_time: receive time
             self._last_sample = time.monotonic()
             self._queued_bytes += len(payload)
             self._cond.notify_all()
+
+    def _drop(self, key: str) -> None:
+        name = key[len(self.core.prefix):]
+        self.drops[name] = self.drops.get(name, 0) + 1
 
     def _control(self, req: m.RecorderRequest) -> m.RecorderReply:
         if req.op == "start":
@@ -123,8 +128,13 @@ class RecorderNode:
     def _stop_session(self) -> None:
         with self._cond:
             self._accepting = False
-        self._drain()
-        with self._lock:
+        if not self._drain(STOP_WAIT_S):
+            with self._cond:           # the disk is too slow: what is still queued is lost
+                for key, _, _ in self._queue:
+                    self._drop(key)
+                self._queue.clear()
+                self._queued_bytes = 0
+        with self._lock:              # after the batch in flight: it is written
             files = self.core.stop(dict(self.drops))
         if files:
             log.info("recorded %d messages to %s", self.core.messages,
@@ -220,7 +230,7 @@ class RecorderNode:
                 self._in_flight = 0
                 self._cond.notify_all()
 
-    def _drain(self, timeout: float = 5.0) -> bool:
+    def _drain(self, timeout: float) -> bool:
         """Wait until every accepted sample is written; False if ``timeout`` passed first."""
         with self._cond:
             self._cond.notify_all()

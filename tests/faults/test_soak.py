@@ -1,4 +1,4 @@
-"""The chaos soak, short: ``bench/soak.py`` for 60 s (the secure stack recording, goals
+"""The chaos soak, short: ``bench/soak.py`` for 75 s (the secure stack recording, goals
 back and forth, each of the four services killed once, the estop once), and what it
 promises over a day: every kill is restarted and serves again, the goals are reached, the
 base confirms the estop, every part of the recording reads back and only a recorder's kill
@@ -21,13 +21,15 @@ pytestmark = [pytest.mark.integration, pytest.mark.realtime]   # the stack as pr
 
 def test_a_short_soak_restarts_every_kill_and_keeps_the_recording(tmp_path, figures):
     out = tmp_path / "soak.json"
-    done = subprocess.run([sys.executable, "-m", "bench.soak", "--minutes", "1",
-                           "--kill-every", "14", "--port", str(free_port()), "--json",
+    # 75 s, a kill every 17 s: the first leg (26 m) with four kills and the estop's 3 s hold
+    # takes 55-60 s of sim time (60.2 s in one CI run: 60 s left no room)
+    done = subprocess.run([sys.executable, "-m", "bench.soak", "--minutes", "1.25",
+                           "--kill-every", "17", "--port", str(free_port()), "--json",
                            str(out), "--keep", str(tmp_path / "run")], cwd=ROOT,
                           capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     report = json.loads(out.read_text())
-    figures["soak, 60 s, a kill every 14 s"] = {
+    figures["soak, 75 s, a kill every 17 s"] = {
         "kills": [(k["service"], k.get("back_s"), k.get("stood_s")) for k in report["kills"]],
         "goals reached": report["goals_reached"], "estop": report["estop"],
         "recording gaps": report["recording"]["gaps"]}

@@ -232,6 +232,64 @@ def test_a_stop_waits_for_the_batch_in_flight(bus_pair, tmp_path):
         node.close()
 
 
+def test_a_stop_on_a_disk_too_slow_counts_what_it_could_not_write(bus_pair, tmp_path,
+                                                                  monkeypatch):
+    """A stop waits ``STOP_WAIT_S`` for the queue; what a stalled disk still holds then is
+    counted with the drops, in the reply and the file: written plus dropped is every sample
+    the recorder took."""
+    import threading
+
+    from services.recorder import node as recorder_node
+
+    server, client = bus_pair
+    node = recorder_node.RecorderNode(server, loopback_config(), str(tmp_path))
+    monkeypatch.setattr(recorder_node, "STOP_WAIT_S", 0.2)
+    writing, disk_back = threading.Event(), threading.Event()
+    record = node.core.record
+
+    def stalled(key, payload, log_time):        # the first write hangs, as a dying disk does
+        if not writing.is_set():
+            writing.set()
+            disk_back.wait(30)
+        record(key, payload, log_time)
+
+    node.core.record = stalled
+    pub = client.publisher("sensors/imu", block=True)
+    pattern = server.keys["sensors/imu"]
+
+    def imu(i):
+        return m.Imu(header=m.Header(stamp=i), angular_velocity=m.Vector3(),
+                     linear_acceleration=m.Vector3(z=9.81))
+
+    stop: dict = {}
+    try:
+        client.request("recorder/control", m.RecorderRequest(header=m.Header(stamp=0),
+                                                             op="start"))
+        assert wait_until(lambda: pub.matched, 10)
+        before = key_stats(server, pattern).msgs_in
+        pub.put(imu(1))
+        assert writing.wait(10)                  # the writer holds the first sample
+        for i in range(2, 201):
+            pub.put(imu(i))
+        assert wait_until(lambda: key_stats(server, pattern).msgs_in >= before + 200, 20)
+        assert wait_until(lambda: len(node._queue) == 199, 10)    # all queued behind it
+        asker = threading.Thread(target=lambda: stop.update(reply=client.request(
+            "recorder/control", m.RecorderRequest(header=m.Header(stamp=0), op="stop"),
+            timeout=30)))
+        asker.start()
+        assert wait_until(lambda: node.drops.get("sensors/imu") == 199, 10)   # gave up
+        disk_back.set()
+        asker.join(30)
+        reply = stop["reply"]
+        imu_written = [r for r in read([reply.path]) if r.topic.endswith("/sensors/imu")]
+        assert len(imu_written) == 1 and reply.drops == {"sensors/imu": 199}
+        meta, clean = read_metadata(reply.path)
+        assert clean and meta["rca.drops"] == {"sensors/imu": "199"}
+    finally:
+        disk_back.set()
+        node.close()
+
+
 def test_autostart_that_cannot_record_exits_2_with_the_reason(endpoint, tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
