@@ -7,7 +7,12 @@ on those of the others: the mean absolute change of the cost against the float m
 and Spearman's rho of the mean cost per region against the region's measured roughness
 (rms vertical acceleration), float and int8 side by side.
 
+Then each model on each execution provider this onnxruntime has among ``--providers``
+(the CPU here; a GPU's beside it on a machine with ``onnxruntime-gpu``), as the service
+opens it (``shared.inference.open_session``).
+
     python -m bench.model [--dataset models/work/dataset] [--threads 2]
+                          [--providers CUDAExecutionProvider CPUExecutionProvider]
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import numpy as np
 
 from services.terrain import contract
 from services.terrain.config import TerrainSettings
-from shared.inference import session_options
+from shared.inference import CPU, check_providers, open_session, session_options
 
 BATCH = 10
 LEVELS = ("ORT_DISABLE_ALL", "ORT_ENABLE_BASIC", "ORT_ENABLE_EXTENDED", "ORT_ENABLE_ALL")
@@ -122,6 +127,8 @@ def main() -> int:
     parser.add_argument("--dataset", default="models/work/dataset",
                         help="a built dataset (rca dataset build) for calibration and accuracy")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--providers", nargs="+", type=provider,
+                        default=["CUDAExecutionProvider", "CPUExecutionProvider"])
     args = parser.parse_args()
     dataset = Path(args.dataset)
     tmp = Path(tempfile.mkdtemp(prefix="bench-model-"))
@@ -157,8 +164,39 @@ def main() -> int:
               f"{np.mean(np.abs(q_cost - f_cost)):.4f}, max {np.max(np.abs(q_cost - f_cost)):.4f}; "
               f"region Spearman float {region_rho(f_cost, region[test], rough[test]):.3f}, "
               f"int8 {region_rho(q_cost, region[test], rough[test]):.3f}")
+    by_provider(args.providers, args.threads)
     return 0
 
+
+def provider(name: str) -> str:
+    try:
+        return check_providers([name])[0]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def by_provider(providers: list[str], threads: int) -> None:
+    """Each shipped model's serving call on each of ``providers`` this onnxruntime has, and
+    the ratio against the CPU's in the same run."""
+    import onnxruntime as ort
+
+    have = ort.get_available_providers()
+    print("  by execution provider (one serving call):")
+    for name in providers:
+        if name not in have:
+            print(f"    {name}: not in this onnxruntime (it has {', '.join(have)})")
+    usable = [p for p in providers if p in have]
+    for path in TerrainSettings().models.values():
+        size = contract.load(path, threads).input_size
+        x = np.random.default_rng(0).standard_normal((BATCH, 3, size, size)).astype(np.float32)
+        timed = {}
+        for name in usable:
+            sess = open_session(path, threads, [name], f"model {Path(path).name}")
+            timed[name] = (sess.get_providers()[0], *latency(sess, x))
+        for name, (taken, p50, p99) in timed.items():
+            ratio = f", {timed[CPU][1] / p50:.2f}x the CPU's speed" if CPU in timed else ""
+            print(f"    {path} {name} (runs on {taken}): p50 {p50:.3f} ms p99 {p99:.3f} ms"
+                  + ratio)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -369,9 +369,9 @@ class Soak:
         memory: dict[str, list[dict]] = {}
         for pid, e in self.memory.items():
             lived = e["samples"][-1][0]
-            if lived < 120:
+            second = max((mb for age, mb in e["samples"] if 60 <= age < 120), default=None)
+            if lived < 120 or second is None:
                 continue
-            second = max(mb for age, mb in e["samples"] if 60 <= age < 120)
             last = max(mb for age, mb in e["samples"] if age >= lived - 60)
             memory.setdefault(e["service"], []).append({
                 "pid": pid, "lived_s": round(lived), "second_minute_mb": round(second, 1),

@@ -33,7 +33,8 @@ BANK = "onnx::MatMul_144"          # the standardised bank, transposed (192 x n)
 
 
 class HeadAdapter:
-    def __init__(self, model_path: str | Path, lr: float = 3e-3, seed: int = 0):
+    def __init__(self, model_path: str | Path, lr: float = 3e-3, seed: int = 0,
+                 providers: list[str] | tuple[str, ...] = ("CPUExecutionProvider",)):
         import onnx
         from onnx import numpy_helper
 
@@ -57,25 +58,23 @@ class HeadAdapter:
         self.new_x: list[np.ndarray] = []
         self.new_y: list[float] = []
         self._opt = torch.optim.Adam(self.head.parameters(), lr=lr)
-        self._features = self._feature_session()
+        self._features = self._feature_session(providers)
 
     def _names(self) -> dict[str, str]:
         """The head's state-dict keys -> their initializers in the exported graph."""
         parts = ("net.encoder", "net.cost")
         return {k: f"{parts[int(k[0])]}{k[1:]}" for k in self.head.state_dict()}
 
-    def _feature_session(self):
+    def _feature_session(self, providers):
         import onnx
-        import onnxruntime as ort
 
-        from shared.inference import session_options
+        from shared.inference import open_session
 
         probe = onnx.ModelProto()
         probe.CopyFrom(self.model)
         probe.graph.output.append(onnx.helper.make_tensor_value_info(
             POOLED, onnx.TensorProto.FLOAT, ["N", 192]))
-        return ort.InferenceSession(probe.SerializeToString(), session_options(1),
-                                    providers=["CPUExecutionProvider"])
+        return open_session(probe.SerializeToString(), 1, providers, "adapt features")
 
     def features(self, patches: np.ndarray) -> np.ndarray:
         """Normalised patches (N x 3 x S x S, as served) -> their pooled features."""

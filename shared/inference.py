@@ -1,7 +1,53 @@
 """onnxruntime sessions as the stack runs them (the terrain service, the learner on the
-vehicle, the benches)."""
+vehicle, the benches): their options, and the execution providers they run on."""
 
 from __future__ import annotations
+
+import logging
+
+log = logging.getLogger("rca.inference")
+
+CPU = "CPUExecutionProvider"
+
+
+def check_providers(names: list[str]) -> list[str]:
+    """A config's ``providers``, checked: each an execution provider onnxruntime knows (built
+    into this one or not: ``CUDAExecutionProvider`` is a valid wish on a CPU build), no
+    repeats, at least one."""
+    import onnxruntime as ort
+
+    known = ort.get_all_providers()
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"{', '.join(map(repr, unknown))}: not an onnxruntime execution "
+                         f"provider (one of {', '.join(known)})")
+    if not names or len(set(names)) != len(names):
+        raise ValueError("give each provider once, at least one (CPUExecutionProvider)")
+    return names
+
+
+def open_session(model, threads: int, providers: list[str] | tuple[str, ...], what: str):
+    """An InferenceSession of ``model`` (a path or the bytes) on the first of ``providers``
+    this onnxruntime has, the CPU behind them.  A provider it lacks is said in one line and
+    skipped; the providers the session took are logged, so the log says where a model runs
+    (onnxruntime itself falls back to the CPU where a GPU provider cannot start)."""
+    import onnxruntime as ort
+
+    have = ort.get_available_providers()
+    usable = [p for p in providers if p in have]
+    missing = [p for p in providers if p not in have]
+    if CPU not in usable:
+        usable.append(CPU)
+    if missing:
+        log.warning("%s: %s not in this onnxruntime (it has %s); running on %s", what,
+                    ", ".join(missing), ", ".join(have), usable[0])
+    session = ort.InferenceSession(model, session_options(threads), providers=usable)
+    taken = session.get_providers()
+    log.info("%s runs on %s", what, ", ".join(taken))
+    if taken[0] != providers[0] and providers[0] in have:
+        log.warning("%s: asked for %s, which did not start; running on %s", what,
+                    providers[0], taken[0])
+    return session
 
 
 def session_options(threads: int, spinning: bool = False):

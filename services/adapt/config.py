@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from shared.config import Section
+from shared.inference import check_providers
 
 
 class AdaptSettings(Section):
@@ -29,7 +30,15 @@ class AdaptSettings(Section):
     max_pairs: int = Field(default=4096, ge=1, description=(
         "new patches kept (the oldest go first); the replay memory is the model's own bank"))
     threads: int = Field(default=1, ge=1, le=4, description="torch and onnxruntime threads")
+    providers: list[str] = Field(default_factory=lambda: ["CPUExecutionProvider"], description=(
+        "onnxruntime execution providers of its feature and label models, first choice "
+        "first, as [terrain] providers (its learning runs on torch's CPU)"))
     nice: int = Field(default=10, ge=0, le=19, description=(
         "the niceness of the threads that learn (its bus's handlers): learning yields the "
         "CPU to the services that drive"))
     seed: int = 0
+
+    @field_validator("providers")
+    @classmethod
+    def _known_providers(cls, names: list[str]) -> list[str]:
+        return check_providers(names)

@@ -63,17 +63,14 @@ class AdaptCore:
 
     def __init__(self, settings: AdaptSettings, models_dir: str | Path, camera: PinholeCamera,
                  limits: Limits | None = None):
-        import onnxruntime as ort
-
         from services.terrain.contract import model_in
-        from shared.inference import session_options
+        from shared.inference import open_session
         self.s, self.camera = settings, camera
         self.limits = limits or Limits()
         self.models_dir = Path(models_dir)
         self.base = model_in(models_dir, settings.model)     # refused here if it is not there
-        opts = session_options(settings.threads)
-        self._labels = ort.InferenceSession(model_in(models_dir, settings.labels), opts,
-                                            providers=["CPUExecutionProvider"])
+        self._labels = open_session(model_in(models_dir, settings.labels), settings.threads,
+                                    settings.providers, f"adapt labels {settings.labels}")
         self._spectrum_width = self._labels.get_inputs()[0].shape[1]   # amplitudes it takes
         self.out = self.models_dir / settings.folder
         self.out.mkdir(parents=True, exist_ok=True)
@@ -86,7 +83,8 @@ class AdaptCore:
         from learning.pairing import StreamingPairs
         from learning.patches import DatasetSettings
 
-        self.adapter = HeadAdapter(self.base, lr=self.s.lr, seed=self.s.seed)
+        self.adapter = HeadAdapter(self.base, lr=self.s.lr, seed=self.s.seed,
+                                   providers=self.s.providers)
         meta = self.adapter.metadata
         norm = json.loads(meta["rca.normalization"])
         self._mean = np.array(norm["mean"], np.float32)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from shared.config import Section
+from shared.inference import check_providers
 
 #: the ``semantic`` baseline's traversal difficulty per urban-scene class, by human assessment:
 #: OFFSEG (Viswanath 2021) merges the classes into levels of traversability; here four levels,
@@ -27,6 +28,10 @@ class TerrainSettings(Section):
     range_m: float = Field(default=8.0, gt=0, description="costmap extent ahead, m")
     width_m: float = Field(default=8.0, gt=0, description="costmap extent across, m")
     threads: int = Field(default=2, ge=1, le=64, description="onnxruntime intra-op threads")
+    providers: list[str] = Field(default_factory=lambda: ["CPUExecutionProvider"], description=(
+        "onnxruntime execution providers, first choice first (a GPU: [\"CUDAExecutionProvider\", "
+        "\"CPUExecutionProvider\"]); one this onnxruntime lacks is skipped with a line in the "
+        "log, and the log says which the model runs on"))
     full_resolution: bool = Field(default=False, description=(
         "decode and undistort every frame at full size; by default a frame is decoded at the "
         "largest reduction (1/2, 1/4, 1/8) that still gives the model its input size"))
@@ -39,3 +44,8 @@ class TerrainSettings(Section):
     ground_height: float = Field(default=0.10, gt=0, description=(
         "geometric, roughness: m, a step below it is ground (CMU)"))
     roughness_scale: float = Field(default=0.02, gt=0, description="roughness: std for cost 1")
+
+    @field_validator("providers")
+    @classmethod
+    def _known_providers(cls, names: list[str]) -> list[str]:
+        return check_providers(names)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from shared.comfort import RIDE_FULL_SCALE
-from shared.inference import session_options
+from shared.inference import open_session
 
 CONTRACT = "1"
 REQUIRED = ("rca.contract", "rca.kind", "rca.patch_size", "rca.input_size", "rca.normalization",
@@ -166,8 +166,10 @@ def model_in(folder: str | Path, name: str) -> str:
 
 
 def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = None,
-         batch: int = 10) -> TerrainModel:
-    """Open, check, test-run and warm up a model; raises ContractError naming what is wrong.
+         batch: int = 10, providers: list[str] | tuple[str, ...] = ("CPUExecutionProvider",)
+         ) -> TerrainModel:
+    """Open, check, test-run and warm up a model on the first of ``providers`` onnxruntime
+    has (``shared.inference.open_session``); raises ContractError naming what is wrong.
 
     The rules, in order: the file opens in onnxruntime (:func:`_open`); the metadata
     (:func:`_check_metadata`); the input (:func:`_check_input`); the outputs of its kind
@@ -177,7 +179,7 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
     if not p.is_file():
         raise ContractError(f"{path}: no such model file")
     data = p.read_bytes()
-    session = _open(path, data, threads)
+    session = _open(path, data, threads, providers)
     meta = dict(session.get_modelmeta().custom_metadata_map)
     kind, patch, size, mean, std = _check_metadata(path, meta)
     _check_input(path, session, size)
@@ -191,12 +193,9 @@ def load(path: str, threads: int = 2, class_costs: dict[str, float] | None = Non
     return model
 
 
-def _open(path: str, data: bytes, threads: int):
-    import onnxruntime as ort
-
-    opts = session_options(threads)
+def _open(path: str, data: bytes, threads: int, providers):
     try:
-        return ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+        return open_session(data, threads, providers, f"model {Path(path).name}")
     except Exception as exc:
         raise ContractError(f"{path}: not a model onnxruntime can open: {exc}") from None
 

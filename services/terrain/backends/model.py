@@ -43,7 +43,7 @@ def load_model_backend(name: str, kind: str, settings: TerrainSettings, model_pa
     path = model_path or settings.models.get(name)
     if not path:
         raise ContractError(f"no model configured for {name} ([terrain.models] {name} = PATH)")
-    model = load(path, settings.threads, class_costs)
+    model = load(path, settings.threads, class_costs, providers=settings.providers)
     if model.kind != kind:
         raise ContractError(f"{path}: is a {model.kind} model, not {kind}")
     if model.patch_size != settings.patch_size:

@@ -141,6 +141,19 @@ def test_a_model_is_handed_over_only_while_the_terrain_serves_its_backend(models
     assert "refused" in adapt.last_swap and adapt.serving is None
 
 
+def test_the_learner_runs_its_models_on_the_providers_it_is_given(models, caplog):
+    import onnxruntime as ort
+
+    wish = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    with caplog.at_level("INFO", logger="rca.inference"):
+        adapt = AdaptCore(AdaptSettings(providers=wish), models, CAM)
+    taken = "CUDAExecutionProvider" if "CUDAExecutionProvider" in \
+        ort.get_available_providers() else "CPUExecutionProvider"
+    assert f"adapt labels rca-labels.onnx runs on {taken}" in caplog.text
+    assert f"adapt features runs on {taken}" in caplog.text
+    assert adapt.adapter.features(np.zeros((1, 3, 64, 64), np.float32)).shape == (1, 192)
+
+
 def test_a_missing_model_or_labels_is_refused_at_start(models):
     (models / "rca-labels.onnx").unlink()
     with pytest.raises(ValueError, match="rca-labels.onnx.*no such model"):

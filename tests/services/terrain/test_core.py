@@ -19,7 +19,7 @@ from services.terrain.core import TerrainCore
 from shared import messages as m
 from shared.camera import PinholeCamera
 from shared.comfort import RIDE_FULL_SCALE
-from shared.config import load_config
+from shared.config import ConfigError, load_config
 
 CFG = load_config(env={})
 CAM = PinholeCamera.from_settings(CFG.camera)
@@ -322,6 +322,34 @@ def test_contract_violations_are_refused(models, tmp_path):
     assert m_ok.kind == "rca" and m_ok.input_size == 64 and json.loads(
         m_ok.metadata["rca.normalization"])["std"] == [0.25] * 3
     assert str(d) in m_ok.path
+
+
+def test_providers_are_taken_in_order_and_one_this_onnxruntime_lacks_is_said(models, caplog,
+                                                                           tmp_path):
+    """``[terrain] providers``: the model runs on the first this onnxruntime has, and the log
+    says which; one it lacks (a GPU provider on a CPU build) is skipped in one line; a name
+    onnxruntime does not know is refused by the config, naming it."""
+    import onnxruntime as ort
+
+    have = ort.get_available_providers()
+    wish = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    with caplog.at_level("INFO", logger="rca.inference"):
+        backend = make_backend("rca", settings(models, providers=wish), None)
+    size = backend.model.input_size
+    cost = backend.model.run(np.zeros((2, 3, size, size), np.float32))
+    assert cost.shape == (2,) and np.isfinite(cost).all()
+    text = caplog.text
+    if "CUDAExecutionProvider" in have:                     # a GPU build (a lent device)
+        assert "model rca.onnx runs on CUDAExecutionProvider" in text
+    else:
+        assert "CUDAExecutionProvider not in this onnxruntime" in text
+        assert "model rca.onnx runs on CPUExecutionProvider" in text
+        assert backend.model.session.get_providers() == ["CPUExecutionProvider"]
+    bad = tmp_path / "gpu.toml"
+    bad.write_text('[terrain]\nproviders = ["CUDAProvider"]\n')
+    with pytest.raises(ConfigError, match="'CUDAProvider': not an onnxruntime execution "
+                                          "provider"):
+        load_config(bad, env={}).section("terrain", TerrainSettings, env={})
 
 
 def test_a_camera_info_claiming_a_huge_camera_is_refused_before_any_allocation(models):

@@ -9,6 +9,7 @@ import sys
 import time
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 
 from fixtures import onnx_models as build
@@ -29,9 +30,12 @@ def models(tmp_path):
 
 def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
     config = tmp_path / "vehicle.toml"
+    # a GPU first, as a chair with one is configured: on a CPU build it starts on the CPU
     config.write_text(f'[terrain]\nbackend = "rca"\nmodels_dir = "{tmp_path}"\n'
+                      'providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]\n'
                       f'[terrain.models]\nrca = "{models["rca"]}"\n'
                       f'semantic = "{models["semantic"]}"\n')
+    log = open(tmp_path / "terrain.log", "w")
     procs = [subprocess.Popen(RCA + ["router", "--listen", endpoint], stderr=subprocess.DEVNULL)]
     try:
         with Bus(loopback_config(connect=endpoint, mode="client"), "tester", stats=False) as bus:
@@ -40,7 +44,7 @@ def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
             bus.subscribe("terrain/image_cost", image_costs.append)
             bus.subscribe("stats/terrain", stats.append)
             procs.append(subprocess.Popen(RCA + ["terrain", "--config", str(config),
-                                                 "--connect", endpoint]))
+                                                 "--connect", endpoint], stderr=log))
             assert wait_until(lambda: "terrain" in bus.alive(0.5), 30)
             # the tour: asphalt then pavers 5.5 m ahead: the camera sees both
             procs.append(subprocess.Popen(RCA + ["sim", "--scenario", "tour", "--speed", "1",
@@ -117,6 +121,11 @@ def test_terrain_serves_swaps_and_answers(endpoint, models, tmp_path):
         for p in reversed(procs):
             p.send_signal(signal.SIGTERM)
             assert p.wait(timeout=15) == 0
+        log.close()
+    said = (tmp_path / "terrain.log").read_text()
+    if "CUDAExecutionProvider" not in ort.get_available_providers():
+        assert "CUDAExecutionProvider not in this onnxruntime" in said, said
+        assert "model rca.onnx runs on CPUExecutionProvider" in said, said
 
 
 def test_a_bad_model_refuses_to_start(endpoint, tmp_path):
