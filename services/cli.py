@@ -22,6 +22,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "certs": ("services.tools.certs", "certificates and access rules for the secure bus"),
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),
+    "import": ("services.tools.bag", "a robot's rosbag2 (sqlite3 or MCAP) as a session to train on"),
     "export": ("services.tools.export", "a recording to Foxglove schemas; trained networks to ONNX"),
     "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
     "train": ("training.commands.train", "train the RCA and semantic models from recordings"),
