@@ -23,6 +23,12 @@ from shared.mcapio import read
 MODELS = Path(__file__).parents[2] / "models"
 
 
+# the quick evaluation's set-up is 5 recorded, filmed runs: about 60 s here, three times that
+# beside a loaded suite, so the guard of the tests that use it against a hang is longer than
+# pytest's 180 s (as the feel calibration's)
+SLOW_SETUP = pytest.mark.timeout(600)
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
@@ -32,6 +38,7 @@ def quick(tmp_path_factory):
 
 
 @pytest.mark.integration
+@SLOW_SETUP
 def test_quick_evaluation_writes_every_section(quick):
     report = (quick / "report" / "report.md").read_text()
     for section in ("## In plain words", "## Targets", "## PMI per axis", "## Scenes",
@@ -48,6 +55,7 @@ def test_quick_evaluation_writes_every_section(quick):
 
 
 @pytest.mark.integration
+@SLOW_SETUP
 def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
     results = json.loads((quick / "report" / "results.json").read_text())
     for run in results["runs"]:
@@ -120,6 +128,7 @@ def test_command_peaks_and_path_metrics_by_hand():
 
 
 @pytest.mark.integration
+@SLOW_SETUP
 def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
     import csv
 
