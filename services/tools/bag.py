@@ -101,7 +101,8 @@ def import_bag(bag: str | Path, out: str | Path, cfg) -> Imported:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", help="a rosbag2 folder (or its .db3 / .mcap file)")
+    parser.add_argument("bag", help="a rosbag2 folder (its metadata.yaml beside the .db3 or "
+                        ".mcap files), or an MCAP bag's file")
     parser.add_argument("-o", "--out", required=True, help="the session file to write (.mcap)")
     parser.add_argument("--config", help="vehicle config TOML: [ros2] topics, frames and "
                         "mounts, as rca drivers reads them (default: $RCA_CONFIG, else built-in)")
