@@ -168,9 +168,11 @@ def _video_names(tasks: list, folder: Path, seed: int) -> dict:
     return {task: folder / f"video_{int(k):03d}.mp4" for task, k in zip(tasks, order)}
 
 
-def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs) -> list | None:
-    """Every task on the pool or the cluster, a line each as it ends; None when one failed
-    (it is named on stderr and the rest is cancelled)."""
+def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs, walls: dict
+             ) -> list | None:
+    """Every task on the pool or the cluster, a line each as it ends, each one's wall
+    seconds into ``walls``; None when one failed (it is named on stderr and the rest is
+    cancelled)."""
     from evaluation.runs import AXES
 
     results = []
@@ -191,11 +193,28 @@ def _run_all(args, tasks, scenes, sources, cfg, record, videos, needs) -> list |
                     f.cancel()
                 return None
             results.append(r)
+            walls[(name, seed, backend)] = wall
             pmi = " ".join(f"{a} {r.pmi[a]:.3f}" for a in AXES)
             print(f"{name:<24} {backend:<9} seed {seed}  "
                   f"{'ok  ' if r.success else 'FAIL'} {r.time_s:6.1f} s  PMI {pmi}  "
                   f"({wall:.0f} s)", flush=True)
     return results
+
+
+def _speed(results: list, walls: dict) -> dict:
+    """Per scene: its runs' sim seconds, their wall seconds (each run on one worker, so the
+    sum is the work, whatever ran beside it) and the ratio, sim time over wall time: the
+    figure a slowdown of the closed loop shows in (``bench/closed_loop.py`` is its bench)."""
+    out: dict[str, dict] = {}
+    for r in results:
+        s = out.setdefault(r.scene, {"runs": 0, "sim_s": 0.0, "wall_s": 0.0})
+        s["runs"] += 1
+        s["sim_s"] += r.time_s
+        s["wall_s"] += walls[(r.scene, r.seed, r.backend)]
+    for s in out.values():
+        s["sim_s"], s["wall_s"] = round(s["sim_s"], 1), round(s["wall_s"], 1)
+        s["x_real_time"] = round(s["sim_s"] / s["wall_s"], 2) if s["wall_s"] else None
+    return out
 
 
 def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, models) -> int:
@@ -218,8 +237,9 @@ def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, model
         return 2
     needs = [str(p) for p in models.values()] + ([cfg.source] if Path(cfg.source).is_file()
                                                    else [])
+    walls: dict[tuple, float] = {}
     try:
-        results = _run_all(args, tasks, scenes, sources, cfg, record, videos, needs)
+        results = _run_all(args, tasks, scenes, sources, cfg, record, videos, needs, walls)
     except ClusterError as exc:
         print(f"rca eval: {exc}", file=sys.stderr)
         return 2
@@ -230,7 +250,7 @@ def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, model
     settings = {"scenes": list(scenes), "backends": backends, "runs": runs,
                 "seed": args.seed, "transport": args.transport, "config": cfg.source,
                 "models": models, "limit_s": args.limit,
-                "wall_s": round(time.monotonic() - t0, 1)}
+                "wall_s": round(time.monotonic() - t0, 1), "speed": _speed(results, walls)}
     path, check = write_report(results, Path(args.out), scenes, settings)
     if videos:
         print(write_study(results, {t: videos[t] for t in tasks}, Path(args.out) / "videos"))

@@ -119,7 +119,24 @@ def _report_text(table: dict, backends: list[str], settings: dict, check: dict,
     for scene in names:
         lines += _scene_section(scene, table[scene], pairs.get(scene, {}))
     lines += ["Raw numbers: `runs.csv` (one row per run) and `results.json`.", ""]
+    lines += _speed_section(settings)
     return "\n".join(lines)
+
+
+def _speed_section(settings: dict) -> list[str]:
+    """How fast the runs went: a slowdown of the closed loop shows here."""
+    speed = settings.get("speed")
+    if not speed:
+        return []
+    lines = ["## Speed", "",
+             f"The whole evaluation took {settings['wall_s']} s of wall time.  Per scene, its "
+             f"runs' sim time over their wall time (each run on one worker: "
+             f"`python -m bench.closed_loop` is its bench):", "",
+             "| scene | runs | sim s | wall s | x real time |", "|---|---|---|---|---|"]
+    for scene, s in speed.items():
+        lines.append(f"| {scene} | {s['runs']} | {s['sim_s']} | {s['wall_s']} | "
+                     f"{s['x_real_time']} |")
+    return lines + [""]
 
 
 def write_report(results: list[RunResult], out: Path, scenes: dict, settings: dict

@@ -52,6 +52,10 @@ def test_quick_evaluation_writes_every_section(quick):
     results = json.loads((quick / "report" / "results.json").read_text())
     runs = results["runs"]
     assert len(runs) == len(backend_names()) and all(r["success"] for r in runs)
+    speed = results["settings"]["speed"]["scene2_tactile"]      # a slowdown shows here
+    assert "## Speed" in report and speed["runs"] == len(runs)
+    assert speed["sim_s"] == pytest.approx(sum(r["time_s"] for r in runs), abs=0.1)
+    assert speed["x_real_time"] == pytest.approx(speed["sim_s"] / speed["wall_s"], rel=0.01)
 
 
 @pytest.mark.integration
