@@ -25,8 +25,11 @@ def test_eval_on_a_local_cluster_gives_the_pools_runs(tmp_path):
         assert done.returncode == 0, done.stdout + done.stderr
     pool, cluster = ((tmp_path / d / "runs.csv").read_text() for d in ("pool", "cluster"))
     assert pool == cluster and pool.count("\n") == 3            # a header and two runs
-    assert (tmp_path / "pool" / "report.md").read_text() == \
-        (tmp_path / "cluster" / "report.md").read_text()
+    # the report, but for its Speed section: the wall time of this machine, not the runs'
+    pool_report, cluster_report = ((tmp_path / d / "report.md").read_text().split("## Speed")
+                                   for d in ("pool", "cluster"))
+    assert len(pool_report) == len(cluster_report) == 2
+    assert pool_report[0] == cluster_report[0]
 
 
 def test_a_worker_without_the_files_is_named_before_any_work(tmp_path, monkeypatch):
