@@ -358,17 +358,21 @@ def test_estimator_restarts_while_driving_keep_the_state_where_the_chair_is(stac
     then found every path blocked."""
     up, eyes = stack
     eyes.drive()
-    t0 = time.monotonic()
+    start = eyes.now()          # the sim stamp the kills start from: what came since counts
+
+    def since(key):
+        return [x for x in eyes.msgs(key) if x.header.stamp >= start]
+
     back = [_kill_and_wait(up, eyes, "estimator", "state") for _ in range(3)]
     eyes.drive()               # still driving after the last restart, toward a new goal
-    truth = eyes.msgs("sim/ground_truth", t0)
+    truth = since("sim/ground_truth")
     stamps = np.array([t.header.stamp for t in truth])
     where = np.array([xy(t) for t in truth])
     off = []
-    for s in eyes.msgs("state", t0):
+    for s in since("state"):
         i = min(int(np.searchsorted(stamps, s.header.stamp)), len(stamps) - 1)
         off.append(math.dist((s.position.x, s.position.y), where[i]))
-    blocked = [s for s in eyes.msgs("planner/status", t0) if s.reason == "every path is blocked"]
+    blocked = [s for s in since("planner/status") if s.reason == "every path is blocked"]
     figures["three kill -9s of the estimator while driving"] = {
         "state back after s": back, "largest state-to-truth distance m": round(max(off), 3),
         "'every path is blocked'": len(blocked)}
