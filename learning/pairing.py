@@ -69,14 +69,19 @@ class StreamingPairs:
         self._next_frame = stamp + int(self.settings.frame_step_s * 1e9)
         self._frames.append(_Frame(stamp, rotation, position, pixels))
 
-    def on_window(self, start: int, centre: np.ndarray, heading: float,
-                  amplitudes: np.ndarray) -> list[Pair]:
-        """A spectrum window (its start stamp, mean position in odom, mean heading); the
-        pairs of every frame whose horizon it closes."""
+    def on_window(self, start: int, centre: np.ndarray, heading: float, amplitudes: np.ndarray,
+                  speed: float) -> list[Pair]:
+        """A spectrum window (its start stamp, mean position in odom, mean heading, mean speed
+        ``learning.patches.window_speed``); the pairs of every frame whose horizon it closes.
+        A window the settings' speed rule drops pairs with nothing (and is counted)."""
         horizon = int(self.settings.horizon_s * 1e9)
         out = []
         while self._frames and start >= self._frames[0].stamp + horizon:
             out += self._pairs(self._frames.popleft())
+        why = self.settings.speed_drop(speed)
+        if why is not None:
+            setattr(self.drops, why, getattr(self.drops, why) + 1)
+            return out
         self._windows.append((start, np.asarray(centre, float), float(heading),
                               np.asarray(amplitudes, np.float32)))
         oldest = self._frames[0].stamp if self._frames else start

@@ -31,10 +31,33 @@ class DatasetSettings:
     bev: bool = True
     bev_height_m: float = 1.0      # virtual camera over the footprint
     bev_ground_m: float = 1.0      # ground side of a bird's-eye patch
+    ride_speed_m_s: float = 1.0    # the planner's [planner] ride_speed: its ride units' speed
+    speed_band: float = 0.25       # windows kept: mean speed within ride_speed x (1 +- this)
+
+    def speed_drop(self, speed: float) -> str | None:
+        """Why a spectrum window of this mean speed (m/s) pairs with nothing (the name of its
+        :class:`Drops` count), or None: a window felt standing still, or far from the speed
+        the planner's ride units are defined at, is not the cost of that ground."""
+        if speed < STANDSTILL_M_S:
+            return "standstill"
+        if abs(speed - self.ride_speed_m_s) > self.speed_band * self.ride_speed_m_s:
+            return "outside_speed_band"
+        return None
+
+
+STANDSTILL_M_S = 0.05              # a window's mean speed below this: standing still
+
+
+def window_speed(start_stamp: int, end_stamp: int, path_length: float) -> float:
+    """A spectrum window's mean speed (m/s): the path it covered over its span."""
+    span = (end_stamp - start_stamp) * 1e-9
+    return path_length / span if span > 0 else 0.0
 
 
 @dataclass
 class Drops:
+    standstill: int = 0            # windows (the rest count footprints)
+    outside_speed_band: int = 0    # windows
     behind_or_heading: int = 0
     outside_image: int = 0
     hidden: int = 0

@@ -22,6 +22,8 @@ TOOLS: dict[str, tuple[str, str]] = {
     "certs": ("services.tools.certs", "certificates and access rules for the secure bus"),
     "record": ("services.tools.record", "start, stop, status of the recorder; info, recover FILE"),
     "replay": ("services.tools.replay", "publish a recording again with its original timing"),
+    "calibrate": ("services.tools.calibrate",
+                  "camera intrinsics from checkerboard views; its height and pitch from the floor"),
     "import": ("services.tools.bag", "a robot's rosbag2 (sqlite3 or MCAP) as a session to train on"),
     "export": ("services.tools.export", "a recording to Foxglove schemas; trained networks to ONNX"),
     "dataset": ("training.commands.dataset", "build a training dataset from recorded sessions"),
@@ -35,6 +37,12 @@ TOOLS: dict[str, tuple[str, str]] = {
 }
 COMMANDS: dict[str, tuple[str, str]] = {
     **{s.cli: (s.module, s.help) for s in services()}, **TOOLS}
+#: actions of a command that another module runs: (command, action) -> (module, help).
+#: ``rca record check`` judges a session by training's own rules, so training runs it.
+ACTIONS: dict[tuple[str, str], tuple[str, str]] = {
+    ("record", "check"): ("training.commands.check",
+                          "what training needs of each session, measured and judged"),
+}
 
 
 TRAIN_EXTRA = ("torch", "sklearn", "scipy", "matplotlib")
@@ -51,9 +59,10 @@ def _top_parser() -> argparse.ArgumentParser:
 
 
 def command_parser(name: str) -> argparse.ArgumentParser:
-    """The full parser of one command (imports its module)."""
-    module = importlib.import_module(COMMANDS[name][0])
-    parser = argparse.ArgumentParser(prog=f"rca {name}", description=COMMANDS[name][1])
+    """The full parser of one command, ``"record check"`` for an action (imports its module)."""
+    module_name, text = ACTIONS[tuple(name.split())] if " " in name else COMMANDS[name]  # type: ignore[index]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"rca {name}", description=text)
     module.configure(parser)
     parser.set_defaults(_run=module.run)
     return parser
@@ -69,8 +78,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         _top_parser().print_help()
         return 0 if argv == [] or argv[0] in ("-h", "--help") else 2
+    name, rest = argv[0], argv[1:]
+    if rest and (name, rest[0]) in ACTIONS:
+        name, rest = f"{name} {rest[0]}", rest[1:]
     try:
-        args = command_parser(argv[0]).parse_args(argv[1:])
+        args = command_parser(name).parse_args(rest)
         return int(args._run(args) or 0)
     except ModuleNotFoundError as exc:
         if exc.name not in TRAIN_EXTRA:

@@ -1,6 +1,8 @@
 """``rca dataset build``: image patches paired with the vibration they cause (paper steps 1-3).
 
-For each camera frame (one every ``frame_step_s`` of sensor time):
+The spectrum windows felt standing still, or at a mean speed outside ``speed_band`` around
+``ride_speed_m_s`` (the planner's ride units are costs felt at that speed), are dropped
+first and counted.  Then, for each camera frame (one every ``frame_step_s`` of sensor time):
 
 1. the spectrum windows the vehicle drives over *after* the frame are its future
    footprints; each window's mean position is projected into the undistorted
@@ -31,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learning.patches import DatasetSettings, Drops, bev_patch, crop, footprints
+from learning.patches import DatasetSettings, Drops, bev_patch, crop, footprints, window_speed
 from shared.spectra import windows_from_states
 from training.sessions import DatasetError, Session, load_session
 
@@ -52,9 +54,20 @@ class Built:
 
 
 def build_session(session: Session, s: DatasetSettings, progress=None) -> Built:
-    wins = windows_from_states(session.state_messages)
-    if not wins:
+    every = windows_from_states(session.state_messages)
+    if not every:
         raise DatasetError(f"{session.path}: no complete spectrum window (256 states in a row)")
+    drops, wins = Drops(), []
+    for w in every:
+        why = s.speed_drop(window_speed(w.start_stamp, w.end_stamp, w.path_length))
+        if why is None:
+            wins.append(w)
+        else:
+            setattr(drops, why, getattr(drops, why) + 1)
+    out = Built(np.zeros((0, s.store_size, s.store_size, 3), np.uint8),
+                np.zeros((0, len(every[0].amplitudes)), np.float32), [], drops, windows=len(every))
+    if not wins:
+        return out
     starts = np.array([w.start_stamp for w in wins], np.int64)
     ends = np.array([w.end_stamp for w in wins], np.int64)
     centres = np.array([w.mean_position for w in wins])
@@ -69,8 +82,6 @@ def build_session(session: Session, s: DatasetSettings, progress=None) -> Built:
         labels.append(label)
         regions.append(region)
         purity.append(pure)
-    out = Built(np.zeros((0, s.store_size, s.store_size, 3), np.uint8),
-                np.zeros((0, len(wins[0].amplitudes)), np.float32), [], windows=len(wins))
     patches, spectra = [], []
     next_stamp = None
     for stamp, image in session.frames:
@@ -206,12 +217,19 @@ def build(paths: list[str], out_dir: str | Path, s: DatasetSettings | None = Non
     sessions = [info for info, _ in results]
     built = [b for _, b in results]
     rows = [r for b in built for r in b.rows]
+    drops = {k: sum(getattr(b.drops, k) for b in built) for k in asdict(Drops())}
     if not rows:
+        windows = sum(b.windows for b in built)
+        if drops["standstill"] + drops["outside_speed_band"] == windows:
+            raise DatasetError(
+                f"no spectrum window was felt at the ride speed: of {windows}, "
+                f"{drops['standstill']} standing still and {drops['outside_speed_band']} outside "
+                f"{s.ride_speed_m_s:g} m/s +- {s.speed_band:.0%} (rca record check shows the "
+                f"drive's speeds)")
         raise DatasetError("no footprint landed in any image: check camera_info against the "
                            "camera mount and that the vehicle moved")
     patches = np.concatenate([b.patches for b in built])
     spectra = np.concatenate([b.spectra for b in built])
-    drops = {k: sum(getattr(b.drops, k) for b in built) for k in asdict(Drops())}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     np.save(out / "patches.npy", patches)

@@ -54,13 +54,15 @@ class Session:
     truth_stamps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     truth_class: list[str] = field(default_factory=list)
     truth_region: list[str] = field(default_factory=list)
+    imu_stamps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # sorted
 
     @property
     def has_truth(self) -> bool:
         return len(self.truth_stamps) > 0
 
 
-def _digest(path: Path) -> str:
+def digest_of(path: Path) -> str:
+    """The file's sha256 (hex)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         while chunk := f.read(1 << 22):
@@ -124,11 +126,13 @@ def load_session(path: str | Path) -> Session:
         rates=np.array([s.angular_velocity.as_array() for s in states]),
         accel=np.array([s.linear_acceleration.as_array() for s in states]))
     truth = sorted(got["sim/ground_truth"], key=lambda t: t.header.stamp)
-    return Session(name=p.stem, path=str(p), digest=_digest(p), camera=camera, frames=frames,
+    return Session(name=p.stem, path=str(p), digest=digest_of(p), camera=camera, frames=frames,
                    states=arr, state_messages=states,
                    truth_stamps=np.array([t.header.stamp for t in truth], np.int64),
                    truth_class=[t.terrain_class for t in truth],
-                   truth_region=[t.region for t in truth])
+                   truth_region=[t.region for t in truth],
+                   imu_stamps=np.sort(np.array([i.header.stamp for i in got["sensors/imu"]],
+                                               np.int64)))
 
 
 def _name_of(key: str) -> str:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from learning.patches import window_speed
 from services.adapt.config import AdaptSettings
 from shared import messages as m
 from shared.camera import PinholeCamera
@@ -148,7 +149,9 @@ class AdaptCore:
         if self._clock is not None and now < self._clock - TIME_JUMP_NS:
             self._start_over_in_time()      # a restarted sim or replay: what it learnt stays
         got = self.pairs.on_window(spec.start_stamp, spec.mean_position.as_array(),
-                                   spec.mean_heading, spec.amplitudes)
+                                   spec.mean_heading, spec.amplitudes,
+                                   window_speed(spec.start_stamp, spec.end_stamp,
+                                                spec.path_length))
         if got:
             self._learn_pairs(got)
         if self._clock is not None and self.learnt:

@@ -1,4 +1,7 @@
-"""``rca record start|stop|status`` (the recorder's control) and ``info|recover FILE``."""
+"""``rca record start|stop|status`` (the recorder's control) and ``info|recover FILE``.
+
+``rca record check SESSION...`` is training's (``training/commands/check.py``, through
+``services.cli.ACTIONS``)."""
 
 from __future__ import annotations
 
@@ -19,6 +22,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         add_bus_arguments(p)
     p = sub.add_parser("info", help="channels, counts, rates, duration, drops, metadata")
     p.add_argument("files", nargs="+")
+    sub.add_parser("check", help="what training needs of each session, measured and judged "
+                   "(rca record check -h; needs the train extra)", add_help=False)
     p = sub.add_parser("recover", help="rewrite a crashed file with a summary and an index")
     p.add_argument("file")
     p.add_argument("-o", "--output", help="default: FILE with .recovered.mcap")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from learning.pairing import StreamingPairs
-from learning.patches import DatasetSettings
+from learning.patches import DatasetSettings, window_speed
 from shared.spectra import windows_from_states
 from training.dataset import build_session
 from training.sessions import load_session
@@ -31,7 +31,9 @@ def test_streaming_pairs_are_the_dataset_builds(mini_session):
             stream.on_frame(stamp, rotation, position, pixels)
         else:
             pairs += stream.on_window(item.start_stamp, item.mean_position, item.mean_heading,
-                                      item.amplitudes)
+                                      item.amplitudes,
+                                      window_speed(item.start_stamp, item.end_stamp,
+                                                   item.path_length))
     pairs += stream.flush()
     assert len(built.rows) > 20, len(built.rows)
     assert [(p.frame_stamp, p.window_start) for p in pairs] == \

@@ -167,8 +167,11 @@ def test_a_parallel_dataset_build_has_the_serial_bytes(mini_session, tmp_path):
 
 def test_two_processes_with_ddp_train_what_one_process_does(trained, tmp_path):
     """``torchrun --nproc-per-node 2`` (gloo on the CPU) trains the cost model on the quick
-    profile to what one process trains, up to float rounding: every step of both sees the
-    same batches and flips, each half of each batch, and DDP averages the gradients."""
+    profile to what one process trains: every step of both sees the same batches and flips,
+    each process half of each batch, and DDP averages the gradients.  Not to float rounding:
+    the nets' batch norms take each half's statistics (SyncBatchNorm needs CUDA), so the two
+    drift apart a little over the epochs: held-out MAE 0.003 apart on the mini drive's
+    dataset before windows off the ride speed were dropped, 0.025 after."""
     import os
     import shutil
     import subprocess
@@ -202,5 +205,5 @@ def test_two_processes_with_ddp_train_what_one_process_does(trained, tmp_path):
     print("ddp vs one process: max |cost| difference", float((a - b).abs().max()),
           "cost MAE", one["metrics"]["cost_mae"], two["metrics"]["cost_mae"])
     assert float((a - b).abs().max()) < 0.02
-    assert abs(one["metrics"]["cost_mae"] - two["metrics"]["cost_mae"]) < 0.01
+    assert abs(one["metrics"]["cost_mae"] - two["metrics"]["cost_mae"]) < 0.04
     assert [h["epoch"] for h in two["history"]] == [h["epoch"] for h in one["history"]]

@@ -1,9 +1,10 @@
 """``rca train``: the RCA method from recorded sessions to ONNX models.
 
-    rca train all SESSIONS... -o models/ [--profile paper|quick] [--device auto]
+    rca train all SESSIONS... -o models/ [--profile paper|quick] [--device auto] [--skip-checks]
     rca train clusters|costs|model|semantic|semantic_comfort --data DATASET --work WORK
     rca train export --data DATASET --work WORK -o models/
 
+``all`` first runs ``rca record check`` on each session and stops on one that fails.
 Any of them runs on several processes, GPUs or machines under ``torchrun``
 (DistributedDataParallel, ``training/distributed.py``):
 
@@ -35,6 +36,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("sessions", nargs="+", help="recorded MCAP sessions")
     p.add_argument("-o", "--out", required=True, help="where the models and report go")
     p.add_argument("--work", help="checkpoints and the dataset (default: OUT/work)")
+    p.add_argument("--skip-checks", action="store_true",
+                   help="train even on a session that fails rca record check")
+    p.add_argument("--config", help="the vehicle config the checks read ([rates] imu_hz)")
     _common(p)
     for step in STEPS:
         p = sub.add_parser(step, help=f"run the {step} step on a built dataset")
@@ -69,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         if args.step == "all":
             work = Path(args.work or Path(args.out) / "work")
             if main:                       # one process builds the dataset, all load it
+                if not _checked(args, s.dataset, work):
+                    return 2
                 _dataset(args.sessions, work / "dataset", s.dataset, not args.no_progress)
             barrier()
             ds = _dataset(args.sessions, work / "dataset", s.dataset, False)
@@ -93,6 +99,29 @@ def run(args: argparse.Namespace) -> int:
         return 2
     finally:
         finish()
+
+
+def _checked(args, settings, work: Path) -> bool:
+    """``rca record check`` on each session (kept in ``work/checks.json``): False, with the
+    failing sessions' tables, when one fails and ``--skip-checks`` was not given."""
+    from shared.config import load_config
+    from training.commands.check import check
+
+    imu_hz = load_config(args.config).rates.imu_hz
+    failing = []
+    for path in args.sessions:
+        report = check(path, settings, imu_hz, work / "checks.json")
+        if not report.passed:
+            print(report.table(), file=sys.stderr)
+            failing.append(f"{report.session} ({', '.join(report.failed)})")
+    if failing and not args.skip_checks:
+        print(f"rca train: {'; '.join(failing)} fails rca record check: record again, or "
+              f"--skip-checks to train on it anyway", file=sys.stderr)
+        return False
+    if failing:
+        print(f"rca train: training on {'; '.join(failing)} anyway (--skip-checks)",
+              file=sys.stderr)
+    return True
 
 
 def _dataset(sessions, root: Path, settings, progress: bool):
