@@ -63,6 +63,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--models", help="folder of rca.onnx, semantic.onnx and "
                         "semantic-comfort.onnx (default: the "
                         "config's [terrain.models])")
+    parser.add_argument("--speed-policy", choices=["law", "cruise"], help=(
+        "the planner's speed: law (slows on costly ground, ride units) or cruise (the "
+        "paper's protocol: every backend at [planner] cruise_speed, costs steer paths "
+        "only); default: the config's [planner] speed_policy"))
     parser.add_argument("--limit", type=float, default=120.0, help="sim seconds per run")
     parser.add_argument("--transport", choices=["lockstep", "zenoh"], default="lockstep",
                         help="lockstep: the cores in one process; zenoh: the real processes")
@@ -86,8 +90,12 @@ def run(args: argparse.Namespace) -> int:
             raise _Refused("--out DIR is required")
         if args.videos and args.transport != "lockstep":
             raise _Refused("--videos needs the lockstep transport")
+        if args.speed_policy:     # the real processes' (zenoh) config: the environment's
+            os.environ["RCA_PLANNER_SPEED_POLICY"] = args.speed_policy
         scenes, sources = _scenes(args)
         backends, cfg, models = _stack(args)
+        if args.speed_policy:     # the lock-step runs', wherever a cluster runs them
+            cfg = cfg.updated(planner={"speed_policy": args.speed_policy})
     except _Refused as exc:
         print(f"rca eval{' spearman' if args.action else ''}: {exc}", file=sys.stderr)
         return 2
@@ -221,6 +229,7 @@ def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, model
     """Every scene x run x backend, one line each, then the report."""
     from evaluation.report import write_report
     from evaluation.study import write_study
+    from services.planner.config import PlannerSettings
 
     runs = 1 if args.quick else args.runs
     if args.transport == "zenoh":
@@ -249,6 +258,7 @@ def _evaluate(args, scenes: dict, sources: dict, backends: list[str], cfg, model
     results.sort(key=lambda r: order[(r.scene, r.seed, r.backend)])
     settings = {"scenes": list(scenes), "backends": backends, "runs": runs,
                 "seed": args.seed, "transport": args.transport, "config": cfg.source,
+                "speed_policy": cfg.section("planner", PlannerSettings).speed_policy,
                 "models": models, "limit_s": args.limit,
                 "wall_s": round(time.monotonic() - t0, 1), "speed": _speed(results, walls)}
     path, check = write_report(results, Path(args.out), scenes, settings)

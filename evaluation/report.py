@@ -96,7 +96,8 @@ def _report_text(table: dict, backends: list[str], settings: dict, check: dict,
              f"{n_runs} runs: {len(names)} scene(s) x {len(backends)} backend(s) x "
              f"{settings['runs']} run(s) (seeds {settings['seed']}..."
              f"{settings['seed'] + settings['runs'] - 1}), transport {settings['transport']}.  "
-             f"Config: {settings.get('config', 'defaults')}.  Models: {settings['models']}.", "",
+             f"Config: {settings.get('config', 'defaults')}; speed policy "
+             f"{settings.get('speed_policy', 'law')}.  Models: {settings['models']}.", "",
              "## In plain words", ""]
     lines += _in_words(pairs, names)
     lines += ["", f"RCA's PMI is lower than both paper baselines, with the 95 % interval excluding 0, "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from shared.comfort import COMFORTABLE_RIDE, RIDE_FULL_SCALE
@@ -21,6 +23,12 @@ class PlannerSettings(Section):
             "default chair's drive wheels on the axle, its castors 0.45 m ahead"))
     path_length: float = Field(default=3.0, gt=0.5, description="m, at path scale 1")
     max_speed: float = Field(default=1.0, gt=0)
+    speed_policy: Literal["law", "cruise"] = Field(default="law", description=(
+        "law: the speed law slows on costly ground (ride_target, in ride units); cruise: the "
+        "paper's protocol, every backend at cruise_speed whatever its costs say, which then "
+        "steer the paths and routes only (the slowdowns for turns and the goal stay)"))
+    cruise_speed: float = Field(default=1.0, gt=0, description=(
+        "m/s under speed_policy cruise (at most max_speed): the training drives' speed"))
     min_speed: float = Field(default=0.25, ge=0, description="the slowest the speed law goes")
     ride_target: float = Field(default=COMFORTABLE_RIDE, gt=0, description=(
         "m/s² Wk r.m.s.: the speed law slows on costly ground so the ride it expects stays "

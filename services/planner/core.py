@@ -433,8 +433,11 @@ class PlannerCore:
     def _ride_speed(self, cost: float) -> float:
         """The speed law in ride units: a cost c rides c x RIDE_FULL_SCALE at ``ride_speed``,
         and a ride grows as speed^``speed_exponent``; the speed that holds it to
-        ``ride_target``, between ``min_speed`` and ``max_speed``."""
+        ``ride_target``, between ``min_speed`` and ``max_speed``.  Under ``speed_policy``
+        cruise, ``cruise_speed`` whatever the cost."""
         s = self.s
+        if s.speed_policy == "cruise":
+            return min(s.max_speed, s.cruise_speed)
         felt = cost * RIDE_FULL_SCALE
         if felt <= s.ride_target:
             return s.max_speed

@@ -87,6 +87,24 @@ def test_lockstep_runs_are_deterministic_for_a_seed():
     assert a.pmi != c.pmi                       # another seed, another ride
 
 
+@pytest.mark.integration
+def test_the_paper_protocol_is_a_speed_policy_the_report_names(tmp_path, monkeypatch):
+    """``--speed-policy cruise``: the planner drives every backend at cruise speed, and the
+    report and results.json say which policy made the runs."""
+    monkeypatch.setenv("RCA_PLANNER_SPEED_POLICY", "law")      # restored after the test
+    paths = {}
+    for policy in ("law", "cruise"):
+        out = tmp_path / policy
+        assert main(["eval", "--quick", "--backends", "semantic", "--models", str(MODELS),
+                     "--limit", "12", "--jobs", "1", "--out", str(out),
+                     "--speed-policy", policy]) == 0
+        results = json.loads((out / "results.json").read_text())
+        assert results["settings"]["speed_policy"] == policy
+        assert f"speed policy {policy}" in (out / "report.md").read_text()
+        paths[policy] = results["runs"][0]["path_m"]
+    assert paths["cruise"] > paths["law"] + 1.0, paths  # 0.33 a sidewalk: the law slows there
+
+
 def test_a_scenario_with_errors_is_refused_with_the_fields_path(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\nsize = [10.0, 5.0]\nstart = [1.0, 1.0, 0.0]\n'

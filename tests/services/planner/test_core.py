@@ -222,6 +222,21 @@ def test_slower_on_costlier_ground():
     assert speed(0.8) < 0.6 * speed(0.05)
 
 
+@pytest.mark.slow                   # three drives, simulated
+def test_under_the_cruise_policy_costs_steer_and_do_not_slow():
+    """The paper's protocol (``speed_policy = "cruise"``): costly ground is driven at
+    ``cruise_speed`` as cheap ground is, where the speed law slows on it."""
+    cruise = PlannerSettings(speed_policy="cruise", cruise_speed=0.9)
+
+    def speed(cost, settings):     # 16 s: on costly ground it first turns toward unknown
+        w = World(cost=lambda x, y: np.full(x.shape, cost), core=PlannerCore(settings))
+        w.goal(60.0, 0.0)
+        return w.step(16).v
+    assert speed(0.3, cruise) == pytest.approx(0.9, abs=1e-3)
+    assert speed(0.05, cruise) == pytest.approx(0.9, abs=1e-3)
+    assert speed(0.3, PlannerSettings()) < 0.75
+
+
 @pytest.mark.slow                   # 40 s of driving, simulated
 def test_the_speed_law_holds_the_expected_ride_to_its_target():
     """On uniform ground it settles where cost x full scale x (v / ride_speed)^n is the
