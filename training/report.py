@@ -108,7 +108,7 @@ def _metrics_lines(ds, summary: dict) -> list[str]:
         f"Data: {len(ds)} samples from {len(ds.info['sessions'])} session(s) "
         f"(digest `{ds.digest[:12]}`); {summary['split']}: {summary['train_samples']} train, "
         f"{summary['test_samples']} test samples.  Device {summary['device']}, "
-        f"{summary['seconds']} s.", "",
+        f"{summary['seconds']} s.", "", _drops_line(ds.info), "",
         "| metric (held out) | ours | paper |", "|---|---|---|",
         f"| clustering NMI (k = {c['k']}) | {_fmt(test.get('nmi'))} | {PAPER['nmi']} |",
         f"| clustering accuracy (k = {c['k']}) | {_fmt(test.get('accuracy'), True)} | 86.84 % |",
@@ -131,6 +131,18 @@ def _metrics_lines(ds, summary: dict) -> list[str]:
             lines.append(f"| {name} Spearman per region | {_fmt(sm.get('spearman_regions'))} "
                          f"| |")
     return lines
+
+
+def _drops_line(info: dict) -> str:
+    """What the pairing left out, and why (``dataset.json``'s drops)."""
+    d = info.get("dropped", {})
+    windows = sum(s.get("windows", 0) for s in info.get("sessions", []))
+    rest = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in d.items()
+                     if k not in ("standstill", "outside_speed_band"))
+    return (f"Left out: of {windows} spectrum windows, {d.get('standstill', 0)} felt standing "
+            f"still and {d.get('outside_speed_band', 0)} off the ride speed "
+            f"({info['settings'].get('ride_speed_m_s', 1.0):g} m/s "
+            f"± {info['settings'].get('speed_band', 0.25):.0%}); of the footprints: {rest}.")
 
 
 def _model_lines(summary: dict) -> list[str]:

@@ -58,6 +58,8 @@ def test_quick_training_makes_models_the_terrain_service_serves(trained, mini_se
                  "RCA's confidence (familiarity",
                  "report/features.png"):
         assert part in report
+    drops = json.loads((trained / "work" / "dataset" / "dataset.json").read_text())["dropped"]
+    assert f"{drops['outside_speed_band']} off the ride speed (1 m/s ± 25%)" in report
     assert (trained / "report" / "features.png").stat().st_size > 1000
     # the training labels as a model: the same class for the windows, the same cost
     agreement = re.search(r"rca-labels\.onnx .*the same class for ([0-9.]+) %", report)

@@ -114,7 +114,13 @@ def test_round_trip_garbage_sigterm_and_foxglove(endpoint, tmp_path):
                 for p in ours]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), name      # nothing missing
         assert seqs[0] == 0                                   # recording began before the sim
-        assert ours == theirs[:len(ours)], name               # byte-identical
+        # byte-identical to what this test's own subscriber got, message by message: on a
+        # loaded machine its inbox may drop a few (as any subscriber's may), the recorder's not
+        model = m.Imu if name == "sensors/imu" else m.Stamped
+        got = {decode(model, p).header.seq: p for p in theirs}
+        compared = [(p, got[q]) for q, p in zip(seqs, ours) if q in got]
+        assert len(compared) >= 0.95 * len(ours), (name, len(compared), len(ours))
+        assert all(a == b for a, b in compared), name
     fox = tmp_path / "foxglove.mcap"
     assert export_foxglove([str(files[0])], str(fox)) > 2000
     with open(fox, "rb") as f:
