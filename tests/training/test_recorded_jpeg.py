@@ -6,6 +6,7 @@ built from the sim's JPEG session, pair for pair."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from learning.patches import DatasetSettings
 from services.recorder.config import RecorderSettings
@@ -19,6 +20,8 @@ from shared.wiring import LockStep
 from tests.training.conftest import MINI
 from training.dataset import build_session
 from training.sessions import load_session
+
+pytestmark = pytest.mark.slow           # two 20 s drives, recorded and built (13 s): make test
 
 SECONDS = 20.0
 
