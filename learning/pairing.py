@@ -80,7 +80,7 @@ class StreamingPairs:
             out += self._pairs(self._frames.popleft())
         why = self.settings.speed_drop(speed)
         if why is not None:
-            setattr(self.drops, why, getattr(self.drops, why) + 1)
+            self.drops.add(why)
             return out
         self._windows.append((start, np.asarray(centre, float), float(heading),
                               np.asarray(amplitudes, np.float32)))

@@ -64,6 +64,10 @@ class Drops:
     beyond_closest: int = 0
     bev_outside_image: int = 0
 
+    def add(self, reason: str) -> None:
+        """Count one drop of this reason (a field's name)."""
+        setattr(self, reason, getattr(self, reason) + 1)
+
 
 @dataclass
 class Footprint:

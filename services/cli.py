@@ -58,11 +58,13 @@ def _top_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def command_parser(name: str) -> argparse.ArgumentParser:
-    """The full parser of one command, ``"record check"`` for an action (imports its module)."""
-    module_name, text = ACTIONS[tuple(name.split())] if " " in name else COMMANDS[name]  # type: ignore[index]
+def command_parser(name: str, action: str | None = None) -> argparse.ArgumentParser:
+    """The full parser of one command, or of one of its :data:`ACTIONS` (imports its
+    module)."""
+    module_name, text = ACTIONS[(name, action)] if action else COMMANDS[name]
     module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"rca {name}", description=text)
+    parser = argparse.ArgumentParser(prog=" ".join(["rca", name] + ([action] if action else [])),
+                                     description=text)
     module.configure(parser)
     parser.set_defaults(_run=module.run)
     return parser
@@ -79,10 +81,9 @@ def main(argv: list[str] | None = None) -> int:
         _top_parser().print_help()
         return 0 if argv == [] or argv[0] in ("-h", "--help") else 2
     name, rest = argv[0], argv[1:]
-    if rest and (name, rest[0]) in ACTIONS:
-        name, rest = f"{name} {rest[0]}", rest[1:]
+    action = rest[0] if rest and (name, rest[0]) in ACTIONS else None
     try:
-        args = command_parser(name).parse_args(rest)
+        args = command_parser(name, action).parse_args(rest[1:] if action else rest)
         return int(args._run(args) or 0)
     except ModuleNotFoundError as exc:
         if exc.name not in TRAIN_EXTRA:

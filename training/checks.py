@@ -94,11 +94,11 @@ def check_session(session: Session, s: DatasetSettings, imu_hz: float) -> Report
     checks.append(_camera_rate(frame_stamps, s))
     looked = _frames_looked_at(session)
     checks.append(_camera_offset(session, looked))
-    windows = windows_from_states(session.state_messages, rate_hz=imu_hz)
+    windows = windows_from_states(session.state_messages)       # as the dataset build
     speeds = np.array([window_speed(w.start_stamp, w.end_stamp, w.path_length)
                        for w in windows])
     checks += _speed_checks(speeds, s)
-    built = build_session(session, s) if windows else None
+    built = build_session(session, s, windows=windows) if windows else None
     patches = len(built.rows) if built else 0
     checks.append(Check("footprint patches", f"{patches}", f">= {MIN_PATCHES}",
                         patches >= MIN_PATCHES))

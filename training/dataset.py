@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from learning.patches import DatasetSettings, Drops, bev_patch, crop, footprints, window_speed
-from shared.spectra import windows_from_states
+from shared.spectra import Window, windows_from_states
 from training.sessions import DatasetError, Session, load_session
 
 FORMAT = "rca-dataset/1"
@@ -53,8 +53,11 @@ class Built:
     windows: int = 0
 
 
-def build_session(session: Session, s: DatasetSettings, progress=None) -> Built:
-    every = windows_from_states(session.state_messages)
+def build_session(session: Session, s: DatasetSettings, progress=None,
+                  windows: list[Window] | None = None) -> Built:
+    """The pairs of one session; ``windows``: its spectrum windows, when the caller has
+    them already (``windows_from_states`` of its states)."""
+    every = windows_from_states(session.state_messages) if windows is None else windows
     if not every:
         raise DatasetError(f"{session.path}: no complete spectrum window (256 states in a row)")
     drops, wins = Drops(), []
@@ -63,7 +66,7 @@ def build_session(session: Session, s: DatasetSettings, progress=None) -> Built:
         if why is None:
             wins.append(w)
         else:
-            setattr(drops, why, getattr(drops, why) + 1)
+            drops.add(why)
     out = Built(np.zeros((0, s.store_size, s.store_size, 3), np.uint8),
                 np.zeros((0, len(every[0].amplitudes)), np.float32), [], drops, windows=len(every))
     if not wins:
