@@ -54,6 +54,7 @@ import numpy as np
 
 from services.base.config import BaseSettings
 from services.base.core import BaseCore
+from services.sim import ground
 from services.sim.render import Renderer, pose_matrix
 from services.sim.scenario import Scenario
 from services.sim.world import world_of
@@ -159,15 +160,13 @@ class SimCore:
         self._radius = np.array([w.radius for w in chassis.wheels])
         self._reach = np.minimum(0.8 * self._radius, np.sqrt(2 * self._radius * ENVELOPE_HEIGHT))
         # the tyre envelops the ground: the mean of the disc's rest over its contact patch
-        self._patch = np.array([w.contact for w in chassis.wheels])[:, None, None] \
-            * np.linspace(-0.5, 0.5, PATCH_SAMPLES)[None, :, None]            # wheels x K x 1
+        self._patch = np.array([w.contact for w in chassis.wheels])[:, None] \
+            * np.linspace(-0.5, 0.5, PATCH_SAMPLES)[None, :]                  # wheels x K
         n = int(math.ceil((self._reach.max() + self._patch.max()) / ENVELOPE_STEP))
         self._along = np.arange(-n, n + 2) * ENVELOPE_STEP
         across = np.array([[f * w.width for f in ACROSS] for w in chassis.wheels])
-        self._wheel_x = np.array([w.x for w in chassis.wheels])[:, None]
-        self._wheel_across = (self._wy[:, None] + across)[:, None, :]
-        self._radius3 = self._radius[:, None, None]
-        self._radius3_sq, self._reach3_sq = self._radius3 ** 2, self._reach[:, None, None] ** 2
+        self._wheel_x = np.array([w.x for w in chassis.wheels])
+        self._across = self._wy[:, None] + across                              # wheels x across
         self._rolled = np.zeros(len(chassis.wheels))     # m each wheel has rolled, signed
         self._sunk = self._sink_target = self.world.sinkage(*self._wheel_points(x, y, yaw))
         self._elevation = self._elevation_next = self.world.elevation(*self._wheel_points(x, y, yaw))
@@ -233,25 +232,17 @@ class SimCore:
 
     def _wheel_points(self, x, y, yaw):
         """The wheels' contact points in the world."""
-        return self._to_world(self._wheel_x[:, 0], self._wy, x, y, yaw)
+        return self._to_world(self._wheel_x, self._wy, x, y, yaw)
 
     def _contact_heights(self, x, y, yaw) -> np.ndarray:
         """Where each wheel's rigid disc rests: the highest of ground minus the disc's drop
         over the samples along and across it (the samples' phase follows the distance the
         wheel has rolled, so they keep their places on the ground)."""
-        a = self._along[None, :] - np.mod(self._rolled, ENVELOPE_STEP)[:, None]   # wheels x J
-        bx = (self._wheel_x + a)[:, :, None]                              # wheels x J x 1
-        c, s = math.cos(yaw), math.sin(yaw)
-        by = self._wheel_across                                           # wheels x 1 x across
-        h = self.world.height(x + c * bx - s * by, y + s * bx + c * by)
-        h = np.maximum(np.maximum(h[..., 0], h[..., 1]), h[..., 2])      # across: 3 samples
-        d2 = np.square(a[:, None, :] - self._patch)                       # wheels x K x J
-        drop = self._radius3 - np.sqrt(np.maximum(self._radius3_sq - d2, 0.0))
-        drop[d2 > self._reach3_sq] = np.inf
-        # the ufuncs' reductions: np.max and np.mean's arithmetic without their wrappers (the
-        # call costs more than the sum of 5 numbers, at 200 Hz)
-        rest = np.maximum.reduce(h[:, None, :] - drop, axis=2)          # wheels x K
-        return np.add.reduce(rest, axis=1) / PATCH_SAMPLES - self._sunk
+        out = np.empty(len(self._radius))
+        ground.contact_heights(self.world.ground, x, y, yaw, self._rolled, ENVELOPE_STEP,
+                               self._wheel_x, self._across, self._along, self._patch,
+                               self._radius, self._reach, self._sunk, out)
+        return out
 
     def _sink(self, distance: float) -> None:
         """Each wheel sinks into soft ground (or climbs out) over SINK_DISTANCE of rolling,

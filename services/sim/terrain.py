@@ -52,6 +52,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
+from services.sim import ground
 from shared.config import Section
 
 CLASSES = ("asphalt", "concrete", "pavers", "cobbles", "tactile", "gravel", "grass", "mulch",
@@ -67,7 +68,6 @@ SOFT_RES = 0.02     # m per sample of the soft-spot field (a 10 m tile)
 SOFT_SPREAD = 0.6   # the sinkage varies by this fraction (1 std) from spot to spot
 DOME_TOP = 0.6      # a dome's flat top over its base (ADA: 50-65 %)
 CANOPY_FULL = 0.3   # m: vegetation this tall returns every lidar beam from its canopy
-REMAP_COLS = 4096   # points per row of the maps that sample a tile
 
 
 class TerrainParams(Section):
@@ -127,30 +127,6 @@ class Terrain:
         self._texture = self._make_texture(rng)
 
     # --- feel -----------------------------------------------------------------------------
-
-    def roughness(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Height (m) of the surface texture at world points: random field + periodic part.
-
-        Sinkage is not in it: the vehicle applies it, gradually (``SimCore``)."""
-        h = _bilinear_wrap(self.tile, x / TILE_RES, y / TILE_RES)
-        if self.kind == "tactile":
-            s = self.p.dome_spacing
-            dx = np.mod(x, s) - s / 2
-            dy = np.mod(y, s) - s / 2
-            r = np.hypot(dx, dy)
-            base = min(self.p.dome_base, 0.95 * s) / 2     # dome base radius
-            top = DOME_TOP * base                           # the flat top
-            h = h + self.p.dome_height * np.clip((base - r) / (base - top), 0.0, 1.0)
-        elif self.blocks is not None:
-            h = h + self.blocks.height(x, y)
-        return h
-
-    def sinkage_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """How deep a wheel sinks here: the class's sinkage scaled by the soft-spot field."""
-        if self.sinkage <= 0:
-            return np.zeros(np.shape(x))
-        soft = _bilinear_wrap(self._soft, x / SOFT_RES, y / SOFT_RES)
-        return self.sinkage * np.clip(1.0 + SOFT_SPREAD * soft, 0.2, 2.5)
 
     def canopy(self, x: np.ndarray, rng) -> np.ndarray:
         """Height above the soil of lidar returns on this ground (0 where it is bare): a
@@ -288,21 +264,14 @@ class Blocks:
     bond: float = 0.5
     crown: float = 0.0
 
+    def row(self) -> np.ndarray:
+        """The fields as ``services.sim.ground`` takes them (the bond in metres)."""
+        return np.array([self.size_x, self.size_y, self.joint, self.depth, self.chamfer,
+                         self.lift, self.bond * self.size_y, self.crown])
+
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        col = np.floor(x / self.size_x)
-        shifted = y + (col % 2) * (self.bond * self.size_y)
-        row = np.floor(shifted / self.size_y)
-        u = x - col * self.size_x
-        v = shifted - row * self.size_y
-        j = self.joint
-        edge = np.minimum(np.minimum(u - j, self.size_x - u), np.minimum(v - j, self.size_y - v))
-        top = self.lift * (_hash01(col, row) - 0.5)
-        if self.crown:
-            cu = (2 * u - j - self.size_x) / (self.size_x - j)     # -1 .. 1 across the block
-            cv = (2 * v - j - self.size_y) / (self.size_y - j)
-            top = top + self.crown * (1 - cu * cu) * (1 - cv * cv)
-        block = top - np.clip(self.chamfer - edge, 0.0, None)
-        return np.where(edge >= 0, np.maximum(block, -self.depth), -self.depth)
+        """The blocks' height (m) at world points (``ground.block_height``)."""
+        return ground.at_points(ground.block_heights, self.row()[None, :], x, y)
 
 
 def _crack_spacing(wear: float) -> float:
@@ -360,32 +329,5 @@ def random_surface(rng, gd_n0: float, waviness: float, n: int = TILE,
 
 def _periodic(tile: np.ndarray) -> np.ndarray:
     """A periodic n x n tile as float32 with its first row and column repeated after its
-    last: what ``_bilinear_wrap`` samples."""
+    last: what ``ground.sample`` samples."""
     return np.pad(tile.astype(np.float32), ((0, 1), (0, 1)), mode="wrap")
-
-
-def _bilinear_wrap(tile: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """A periodic tile (``_periodic``) sampled bilinearly at pixel coordinates (u, v)."""
-    n = tile.shape[0] - 1
-    shape, size = np.shape(u), np.size(u)
-    if size == 0:
-        return np.zeros(shape)
-    # into the tile, whose repeated edge holds each sample's far neighbours; the maps stay
-    # below remap's size limit
-    pad = 0 if size <= REMAP_COLS else -size % REMAP_COLS
-    mu = np.asarray(u, np.float32).reshape(-1)
-    mv = np.asarray(v, np.float32).reshape(-1)
-    mu = mu - np.float32(n) * np.floor(mu * np.float32(1 / n))
-    mv = mv - np.float32(n) * np.floor(mv * np.float32(1 / n))
-    if pad:
-        mu, mv = np.append(mu, np.zeros(pad, np.float32)), np.append(mv, np.zeros(pad, np.float32))
-    cols = min(size, REMAP_COLS)
-    out = cv2.remap(tile, mu.reshape(-1, cols), mv.reshape(-1, cols), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(-1)[:size].reshape(shape)
-
-
-def _hash01(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A repeatable pseudo-random number in [0, 1) per integer pair."""
-    h = (a.astype(np.int64) * 73856093) ^ (b.astype(np.int64) * 19349663)
-    return (h % 1000003) / 1000003.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from services.sim import ground
 from services.sim.scenario import Scenario
 from services.sim.terrain import Terrain, TerrainParams
 
@@ -32,6 +33,7 @@ class World:
         self._ramps = [i for i, t in enumerate(self.terrains) if t.p.elevation_to is not None]
         self.has_steps = bool(self._ramps) or bool(np.any(self._flat_elevation != 0))
         self.has_soft_ground = any(t.sinkage > 0 for t in self.terrains)
+        self.ground = ground.GroundTables.of(self)
         self.albedo = self._render_albedo()
 
     def _region_bounds(self, i: int):
@@ -57,65 +59,32 @@ class World:
         row = min(max(int(y / REGION_RES), 0), rows - 1)
         return int(self.region_map[row, col])
 
-    def elevation(self, x, y, idx=None) -> np.ndarray:
+    def elevation(self, x, y) -> np.ndarray:
         """Ground elevation without texture: region elevations, ramps rising linearly from a
         lip at their foot (the lower end: ``lip_vertical`` straight up, the rest 1:2)."""
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        idx = self.region_at(x, y) if idx is None else idx
-        out = np.array(self._flat_elevation[idx], dtype=float)   # a copy, 0-d for one point
-        for i in self._ramps:
-            mask = idx == i
-            if not mask.any():
-                continue
-            t = self.terrains[i]
-            x0, y0, x1, y1 = self._bounds[i]
-            axis = t.p.ramp_axis
-            coord, lo, hi = (x[mask], x0, x1) if axis.endswith("x") else (y[mask], y0, y1)
-            frac = np.clip((coord - lo) / (hi - lo), 0, 1)
-            if axis.startswith("-"):
-                frac = 1 - frac
-            base, top = t.p.elevation, t.p.elevation_to
-            assert top is not None
-            up = frac if top >= base else 1 - frac       # 0 at the foot, 1 at the top
-            foot = min(base, top)
-            lip = np.minimum(t.p.lip, t.p.lip_vertical + up * (hi - lo) / 2)
-            out[mask] = foot + (abs(top - base) - t.p.lip) * up + lip
-        return out
+        return ground.at_points(ground.elevations, self.ground, x, y)
 
     def height(self, x, y) -> np.ndarray:
-        """Full ground height: elevation plus each terrain's surface texture."""
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        idx = self.region_at(x, y)
-        first = idx.flat[0] if idx.size else 0
-        if (idx == first).all():                     # the usual case: one ground underfoot
-            flat = first not in self._ramps          # (its elevation, without the lookup)
-            out = np.full(x.shape, self._flat_elevation[first]) if flat \
-                else self.elevation(x, y, idx)
-            return out + self.terrains[first].roughness(x, y)
-        out = self.elevation(x, y, idx)
-        for i in np.unique(idx):
-            mask = idx == i
-            out[mask] += self.terrains[i].roughness(x[mask], y[mask])
-        return out
+        """Full ground height: elevation plus each terrain's surface texture (its random
+        field, and its domes or blocks)."""
+        return ground.at_points(ground.heights, self.ground, x, y)
 
     def sinkage(self, x, y) -> np.ndarray:
-        """How deep a wheel sinks at world points once it has rolled in (soft ground)."""
-        return self._per_terrain(x, y, lambda t, xs, ys: t.sinkage_at(xs, ys))
+        """How deep a wheel sinks at world points once it has rolled in (soft ground): the
+        class's sinkage scaled by the soft-spot field."""
+        return ground.at_points(ground.sinkages, self.ground, x, y)
 
     def canopy(self, x, y, rng) -> np.ndarray:
         """Height above the ground of lidar returns at world points (vegetation)."""
-        return self._per_terrain(x, y, lambda t, xs, ys: t.canopy(xs, rng))
-
-    def _per_terrain(self, x, y, fn) -> np.ndarray:
         x, y = np.asarray(x, float), np.asarray(y, float)
         idx = self.region_at(x, y)
         first = idx.flat[0] if idx.size else 0
         if (idx == first).all():
-            return np.broadcast_to(fn(self.terrains[first], x, y), x.shape).astype(float)
+            return np.broadcast_to(self.terrains[first].canopy(x, rng), x.shape).astype(float)
         out = np.zeros(x.shape)
         for i in np.unique(idx):
             mask = idx == i
-            out[mask] = fn(self.terrains[i], x[mask], y[mask])
+            out[mask] = self.terrains[i].canopy(x[mask], rng)
         return out
 
     def terrain_at(self, x: float, y: float) -> Terrain:
