@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 
 class RollingGrid:
@@ -49,31 +50,24 @@ class RollingGrid:
         self.value[r[inside], c[inside]] = values[inside]
         self.seen[r[inside], c[inside]] = stamp
 
-    def read(self, x, y, now: int, decay_ns: int, default=np.nan) -> np.ndarray:
-        """The values at odom points: ``default`` outside the grid, where a cell was never
-        seen, or where it is older than ``decay_ns`` at ``now``."""
-        if math.isnan(self.ox):
-            return np.full(np.shape(x), default, np.float32)
-        # one gather from the grid of what may be read, ringed by a border of ``default``
-        # that every point outside lands on: a few passes over the grid, not the points
+    def read(self, x, y, now: int, decay_ns: int, default=np.nan, pose=None) -> np.ndarray:
+        """The values (float32) at odom points: ``default`` outside the grid, where a cell
+        was never seen, or where it is older than ``decay_ns`` at ``now``.  With ``pose``
+        (x, y, yaw), (x, y) are base-frame points moved into odom by it, as ``to_odom``
+        moves them, in their own precision (float32 points stay float32)."""
         x, y = np.asarray(x), np.asarray(y)
-        with np.errstate(invalid="ignore"):       # NaN: outside, on the border
-            c = np.floor((x.reshape(-1) - self.ox) / self.res).astype(np.int64)
-            r = np.floor((y.reshape(-1) - self.oy) / self.res).astype(np.int64)
-        n = self.n
-        np.minimum(np.maximum(c, -1, out=c), n, out=c)     # -1 and n: the border
-        np.minimum(np.maximum(r, -1, out=r), n, out=r)
-        r += 1
-        r *= n + 2
-        r += c
-        r += 1
-        return self._readable(now, decay_ns, default).take(r).reshape(x.shape)
-
-    def _readable(self, now: int, decay_ns: int, default) -> np.ndarray:
-        """The (n + 2) x (n + 2) grid ``read`` gathers from."""
-        out = np.full((self.n + 2, self.n + 2), default, np.float32)
-        fresh = (now - self.seen <= decay_ns) & np.isfinite(self.value)
-        np.copyto(out[1:-1, 1:-1], self.value, where=fresh)
+        out = np.empty(x.shape, np.float32)
+        if math.isnan(self.ox):
+            out.fill(default)
+            return out
+        if x.dtype != np.float32:
+            x, y = x.astype(np.float64, copy=False), y.astype(np.float64, copy=False)
+        px, py, yaw = (0.0, 0.0, 0.0) if pose is None else pose
+        one = x.dtype.type                     # numpy's arithmetic: a Python float takes
+        _read(self.value, self.seen, np.ascontiguousarray(x).reshape(-1),   # the points' type
+              np.ascontiguousarray(y).reshape(-1), pose is not None, one(px), one(py),
+              one(math.cos(yaw)), one(math.sin(yaw)), one(self.ox), one(self.oy), one(self.res),
+              now, decay_ns, np.float32(default), out.reshape(-1))
         return out
 
     def fresh(self, now: int, decay_ns: int) -> np.ndarray:
@@ -85,6 +79,24 @@ class RollingGrid:
         """Odometry coordinates of cell centres."""
         return (self.ox + (np.asarray(c) + 0.5) * self.res,
                 self.oy + (np.asarray(r) + 0.5) * self.res)
+
+
+@njit(cache=True)
+def _read(value, seen, x, y, moved, px, py, c, s, ox, oy, res, now, decay_ns, default, out):
+    """``RollingGrid.read``'s loop: each point (moved by the pose), its cell, its value if
+    fresh.  The arithmetic is in the points' type, as numpy's would be."""
+    n = value.shape[0]
+    for i in range(x.size):
+        xi, yi = x[i], y[i]
+        if moved:
+            xi, yi = px + c * x[i] - s * y[i], py + s * x[i] + c * y[i]
+        col, row = np.floor((xi - ox) / res), np.floor((yi - oy) / res)
+        if not (0 <= col < n and 0 <= row < n):        # NaN too
+            out[i] = default
+            continue
+        r, k = int(row), int(col)
+        v = value[r, k]
+        out[i] = v if now - seen[r, k] <= decay_ns and np.isfinite(v) else default
 
 
 def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
