@@ -284,9 +284,8 @@ class PlannerCore:
         wheel's track, then the mean along the path (the integral over its length, which is
         the same for every path compared).  A castor on gravel is not averaged away by the
         clean ground under the rest of the chair."""
-        cost = self.cost.read(wx, wy, stamp, int(self.s.decay_time * 1e9),
-                              default=self.s.unknown_cost, pose=pose)
-        return cost.max(axis=-1).mean(axis=-1)
+        return self.cost.worst_mean(wx, wy, stamp, int(self.s.decay_time * 1e9),
+                                    default=self.s.unknown_cost, pose=pose)
 
     def _start_over(self) -> None:
         """Time went back (``TIME_JUMP_NS``): forget the memory and the clock, keep the goal,

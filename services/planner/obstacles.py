@@ -67,7 +67,7 @@ class ObstacleMap:
         return wx, wy, flags
 
     def blocked(self, fx, fy, stamp: int, pose=None) -> np.ndarray:
-        """Whether each odom point (base-frame, moved by ``pose``) is on an obstacle
-        (unknown: free)."""
-        return self.obstacle.read(fx, fy, stamp, int(self.s.decay_time * 1e9), default=0.0,
-                                  pose=pose) > 0.5
+        """Whether any of each footprint's odom points (... x along x across; base-frame,
+        moved by ``pose``) is on an obstacle (unknown: free)."""
+        return self.obstacle.any_above(fx, fy, stamp, int(self.s.decay_time * 1e9), 0.5,
+                                       default=0.0, pose=pose)

@@ -86,7 +86,7 @@ class PathChoice:
                 n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
             pts = pts[:, :n_pts]
             fx, fy, wx, wy = (a[:, :n_pts] for a in self._footprint(scale))   # float32
-            free = ~self._blocked(fx, fy, stamp, (x, y, yaw)).any(axis=(1, 2))
+            free = ~self._blocked(fx, fy, stamp, (x, y, yaw))
             if not free.any():
                 continue
             cost = self._track_cost(wx, wy, stamp, (x, y, yaw))
@@ -128,7 +128,7 @@ class PathChoice:
             return None
         nrm = normals(line)
         foot = self._sweep(line, nrm)
-        if self._blocked(foot[..., 0], foot[..., 1], stamp, (x, y, yaw)).any():
+        if self._blocked(foot[..., 0], foot[..., 1], stamp, (x, y, yaw)):
             return None
         wheels = self._wheels(line, nrm)
         return line, float(self._track_cost(wheels[..., 0], wheels[..., 1], stamp, (x, y, yaw)))
@@ -161,7 +161,7 @@ class PathChoice:
         line = np.column_stack([bx * t, by * t])
         foot = self._sweep(line)
         blocked = self._blocked(foot[..., 0], foot[..., 1], stamp, (x, y, yaw))
-        return None if blocked.any() else line
+        return None if blocked else line
 
     def _footprint(self, scale: float) -> tuple[np.ndarray, ...]:
         """The swept footprint's x and y (paths x points x lateral) and the wheels' contact

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from skimage.graph import MCP_Geometric
 
-from services.planner.grid import RollingGrid
+from services.planner.grid import RollingGrid, pairwise_sum
 
 
 @dataclass
@@ -165,55 +165,6 @@ class RouteMemory:
 
 
 @njit(cache=True)
-def _block_sum(a, lo, n):
-    """numpy's pairwise sum of up to 128 numbers: eight accumulators, then the rest."""
-    if n < 8:
-        res = -0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r = a[lo:lo + 8].copy()
-    i = 8
-    while i < n - n % 8:
-        for j in range(8):
-            r[j] += a[lo + i + j]
-        i += 8
-    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True)
-def _pairwise_sum(a):
-    """``np.sum(a)``, the same float: numpy halves a longer run (on a multiple of eight)
-    until the pieces are blocks of 128 or fewer, and adds the halves' sums.  The halving
-    on an explicit stack (numba's cache cannot hold a function that calls itself)."""
-    tasks = np.empty((192, 3), np.int64)        # (lo, n, 0: to sum / 1: add the last two)
-    sums = np.empty(64)
-    tasks[0] = (0, a.size, 0)
-    top, count = 1, 0
-    while top:
-        top -= 1
-        lo, n, add = tasks[top]
-        if add:
-            count -= 1
-            sums[count - 1] += sums[count]
-        elif n <= 128:
-            sums[count] = _block_sum(a, lo, n)
-            count += 1
-        else:
-            half = n // 2
-            half -= half % 8
-            tasks[top] = (lo, n, 1)                       # after both halves
-            tasks[top + 1] = (lo + half, n - half, 0)     # then the right half
-            tasks[top + 2] = (lo, half, 0)                # the left half first
-            top += 3
-    return sums[0]
-
-
-@njit(cache=True)
 def _line_cost(ax, ay, bx, by, costs, ox, oy, res):
     """The search's cost (in cell lengths) of the straight line from a to b: the mean of the
     cells under samples every half cell (``np.linspace``'s), times the length; infinite
@@ -232,7 +183,7 @@ def _line_cost(ax, ay, bx, by, costs, ox, oy, res):
         values[i] = costs[int(row), int(col)]
         if not np.isfinite(values[i]):
             return math.inf
-    return _pairwise_sum(values) / k * length
+    return pairwise_sum(values) / k * length
 
 
 @njit(cache=True)
