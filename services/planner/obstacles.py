@@ -66,8 +66,6 @@ class ObstacleMap:
         self.obstacle.write(wx, wy, flags.astype(np.float32), stamp)
         return wx, wy, flags
 
-    def blocked(self, fx, fy, stamp: int, pose=None) -> np.ndarray:
-        """Whether any of each footprint's odom points (... x along x across; base-frame,
-        moved by ``pose``) is on an obstacle (unknown: free)."""
-        return self.obstacle.any_above(fx, fy, stamp, int(self.s.decay_time * 1e9), 0.5,
-                                       default=0.0, pose=pose)
+    def blocked(self, fx, fy, stamp: int) -> np.ndarray:
+        """Whether each odom point is on an obstacle (unknown: free)."""
+        return self.obstacle.read(fx, fy, stamp, int(self.s.decay_time * 1e9), default=0.0) > 0.5

@@ -86,10 +86,12 @@ class PathChoice:
                 n_pts = max(2, min(n_pts, int(math.ceil(distance / (0.1 * scale))) + 3))
             pts = pts[:, :n_pts]
             fx, fy, wx, wy = (a[:, :n_pts] for a in self._footprint(scale))   # float32
-            free = ~self._blocked(fx, fy, stamp, (x, y, yaw))
+            c, sn = math.cos(yaw), math.sin(yaw)
+            free = ~self._blocked(x + c * fx - sn * fy, y + sn * fx + c * fy,
+                                  stamp).any(axis=(1, 2))
             if not free.any():
                 continue
-            cost = self._track_cost(wx, wy, stamp, (x, y, yaw))
+            cost = self._track_cost(x + c * wx - sn * wy, y + sn * wx + c * wy, stamp)
             end = pts[:, -1]
             end_dir = np.arctan2(end[:, 1], end[:, 0])
             turn = np.abs(np.arctan2(np.sin(end_dir - goal_dir), np.cos(end_dir - goal_dir)))
@@ -128,10 +130,11 @@ class PathChoice:
             return None
         nrm = normals(line)
         foot = self._sweep(line, nrm)
-        if self._blocked(foot[..., 0], foot[..., 1], stamp, (x, y, yaw)):
+        if self._blocked(*to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp).any():
             return None
         wheels = self._wheels(line, nrm)
-        return line, float(self._track_cost(wheels[..., 0], wheels[..., 1], stamp, (x, y, yaw)))
+        return line, float(self._track_cost(
+            *to_odom((x, y, yaw), wheels[..., 0], wheels[..., 1]), stamp))
 
     def _sweep(self, lines: np.ndarray, nrm: np.ndarray | None = None) -> np.ndarray:
         """The swept footprint of base-frame polylines (... x points x 2): ... x points x
@@ -160,8 +163,8 @@ class PathChoice:
         t = np.linspace(0.0, 1.0, n)
         line = np.column_stack([bx * t, by * t])
         foot = self._sweep(line)
-        blocked = self._blocked(foot[..., 0], foot[..., 1], stamp, (x, y, yaw))
-        return None if blocked else line
+        blocked = self._blocked(*to_odom((x, y, yaw), foot[..., 0], foot[..., 1]), stamp)
+        return None if blocked.any() else line
 
     def _footprint(self, scale: float) -> tuple[np.ndarray, ...]:
         """The swept footprint's x and y (paths x points x lateral) and the wheels' contact

@@ -15,15 +15,15 @@ that costs no more, and it is handed to the local planner, which steers toward a
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numba import njit
 from skimage.graph import MCP_Geometric
 
-from services.planner.grid import RollingGrid, pairwise_sum
+from services.planner.grid import RollingGrid
 
 
 @dataclass
@@ -140,19 +140,34 @@ class RouteMemory:
         return Route(points=_resample(corners), cost=cost, stamp=stamp)
 
     def _polyline_cost(self, points: np.ndarray, costs: np.ndarray) -> float:
-        grid = self.cost
-        return float(_polyline_cost(np.ascontiguousarray(points, np.float64), costs, grid.ox,
-                                    grid.oy, grid.res))
+        return float(sum(self._line_cost(a, b, costs) for a, b in zip(points[:-1], points[1:])))
 
     def _pull(self, pts: np.ndarray, along: np.ndarray, costs: np.ndarray,
               reach: int = 60, tolerance: float = 0.02) -> list[int]:
         """String pulling: from each corner, the farthest route point the straight line to
         which costs no more than the route between them (and crosses nothing impassable).
         The grid's staircase becomes straight lines; a detour the costs ask for stays."""
-        grid = self.cost
-        return list(_pull(np.ascontiguousarray(pts, np.float64),
-                          np.ascontiguousarray(along, np.float64), costs, grid.ox, grid.oy,
-                          grid.res, reach, tolerance))
+        out, i, n = [0], 0, len(pts)
+        while i < n - 1:
+            j_ok = i + 1
+            for j in range(min(n - 1, i + reach), i + 1, -1):
+                if self._line_cost(pts[i], pts[j], costs) <= (along[j] - along[i]) * \
+                        (1 + tolerance) + 1e-9:
+                    j_ok = j
+                    break
+            out.append(j_ok)
+            i = j_ok
+        return out
+
+    def _line_cost(self, a: np.ndarray, b: np.ndarray, costs: np.ndarray) -> float:
+        """The search's cost (in cell lengths) of the straight line from a to b."""
+        length = math.hypot(*(b - a)) / self.res
+        t = _fractions(max(2, int(math.ceil(length * 2)) + 1))
+        r, c, inside = self.cost.cells(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t)
+        if not inside.all():
+            return math.inf
+        values = costs[r, c]
+        return float(np.mean(values) * length) if np.all(np.isfinite(values)) else math.inf
 
     def _cell(self, p: tuple[float, float]) -> tuple[int, int]:
         r, c, _ = self.cost.cells(p[0], p[1])
@@ -164,51 +179,12 @@ class RouteMemory:
         return min(max(r, 0), n - 1), min(max(c, 0), n - 1)
 
 
-@njit(cache=True)
-def _line_cost(ax, ay, bx, by, costs, ox, oy, res):
-    """The search's cost (in cell lengths) of the straight line from a to b: the mean of the
-    cells under samples every half cell (``np.linspace``'s), times the length; infinite
-    where it leaves the grid or crosses an impassable cell."""
-    n = costs.shape[0]
-    length = math.hypot(bx - ax, by - ay) / res
-    k = max(2, int(math.ceil(length * 2)) + 1)
-    step = 1.0 / (k - 1)
-    values = np.empty(k)
-    for i in range(k):
-        t = i * step + 0.0 if i < k - 1 else 1.0
-        col = np.floor((ax + (bx - ax) * t - ox) / res)
-        row = np.floor((ay + (by - ay) * t - oy) / res)
-        if not (0 <= col < n and 0 <= row < n):
-            return math.inf
-        values[i] = costs[int(row), int(col)]
-        if not np.isfinite(values[i]):
-            return math.inf
-    return pairwise_sum(values) / k * length
-
-
-@njit(cache=True)
-def _polyline_cost(points, costs, ox, oy, res):
-    total = 0.0
-    for i in range(len(points) - 1):
-        total += _line_cost(points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1],
-                            costs, ox, oy, res)
-    return total
-
-
-@njit(cache=True)
-def _pull(pts, along, costs, ox, oy, res, reach, tolerance):
-    out = [0]
-    i, n = 0, len(pts)
-    while i < n - 1:
-        j_ok = i + 1
-        for j in range(min(n - 1, i + reach), i + 1, -1):
-            cost = _line_cost(pts[i, 0], pts[i, 1], pts[j, 0], pts[j, 1], costs, ox, oy, res)
-            if cost <= (along[j] - along[i]) * (1 + tolerance) + 1e-9:
-                j_ok = j
-                break
-        out.append(j_ok)
-        i = j_ok
-    return out
+@functools.cache
+def _fractions(k: int) -> np.ndarray:
+    """``np.linspace(0, 1, k)``, made once per ``k`` (the string pulling asks for thousands)."""
+    t = np.linspace(0.0, 1.0, k)
+    t.flags.writeable = False
+    return t
 
 
 def _turn(a: np.ndarray, b: np.ndarray, reach: float = 1.5) -> float:
