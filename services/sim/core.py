@@ -48,13 +48,14 @@ white noise and a constant bias drawn from the seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from services.base.config import BaseSettings
 from services.base.core import BaseCore
 from services.sim import ground
+from services.sim.chassis import Chassis
 from services.sim.render import Renderer, pose_matrix
 from services.sim.scenario import Scenario
 from services.sim.world import world_of
@@ -76,41 +77,24 @@ SINK_DISTANCE = 0.3                 # m rolled over soft ground to sink (or rise
 SINK_EVERY = 5                      # steps between looks at the sinkage under the wheels
 
 
-@dataclass(frozen=True)
-class Wheel:
-    x: float                # contact point in base_link, m
-    y: float
-    radius: float           # m
-    width: float            # m
-    stiffness: float        # N/m: tyre and cushion in series
-    damping: float          # N s/m
-    contact: float          # m: length of the tyre's contact patch under the static load
-
-
-# heave 8.0 Hz, damping ratio ~0.25 (tyres, cushion and the seated body)
-DRIVE_WHEEL = dict(radius=0.165, width=0.06, stiffness=60000.0, damping=800.0, contact=0.07)
-CASTOR = dict(radius=0.09, width=0.04, stiffness=80000.0, damping=600.0, contact=0.02)
-
-
-@dataclass(frozen=True)
-class Chassis:
-    mass: float = 110.0                  # kg, chair and user
-    inertia_roll: float = 8.0            # kg m^2, about the centre of mass
-    inertia_pitch: float = 11.0
-    com_x: float = 0.12                  # m: centre of mass ahead of the drive axle
-    wheels: tuple[Wheel, ...] = (
-        Wheel(0.0, 0.28, **DRIVE_WHEEL), Wheel(0.0, -0.28, **DRIVE_WHEEL),
-        Wheel(0.45, 0.22, **CASTOR), Wheel(0.45, -0.22, **CASTOR))
-    max_accel: float = 1.0               # m/s^2
-    max_yaw_accel: float = 2.0           # rad/s^2
-    motor_power: float = 120.0           # W: sets the top speed on soft ground
-    accel_noise: float = 0.02            # m/s^2
-    gyro_noise: float = 0.002            # rad/s
-    accel_bias: float = 0.02
-    gyro_bias: float = 0.003
-
-    def heave_hz(self) -> float:
-        return math.sqrt(sum(w.stiffness for w in self.wheels) / self.mass) / (2 * math.pi)
+@njit(cache=True)
+def _wheel_forces(road, last_road, dt, k, c, damping_scale, wx, wy, z, pitch, roll, vz, vpitch,
+                  vroll):
+    """The spring-dampers' forces on the body from the ground under each wheel: their sum
+    and their moments (about x by y, about y by x), summed as numpy sums four numbers."""
+    heave = roll_moment = pitch_moment = 0.0
+    for i in range(road.size):
+        corner = z - wx[i] * pitch + wy[i] * roll
+        corner_rate = vz - wx[i] * vpitch + wy[i] * vroll
+        road_rate = (road[i] - last_road[i]) / dt
+        force = k[i] * (road[i] - corner) + c[i] * damping_scale * (road_rate - corner_rate)
+        if i == 0:
+            heave, roll_moment, pitch_moment = force, force * wy[i], force * wx[i]
+        else:
+            heave += force
+            roll_moment += force * wy[i]
+            pitch_moment += force * wx[i]
+    return heave, roll_moment, pitch_moment
 
 
 class SimCore:
@@ -313,16 +297,14 @@ class SimCore:
         ch = self.ch
         self._sink(abs(self.v) * dt)
         road = self._contact_heights(self.x, self.y, self.yaw)
-        road_rate = (road - self._road) / dt
+        heave, roll, pitch = _wheel_forces(
+            road, self._road, dt, self._k, self._c,
+            self.world.terrain_at(self.x, self.y).damping_scale, self._wx, self._wy,
+            self.z, self.pitch, self.roll, self.vz, self.vpitch, self.vroll)
         self._road = road
-        damping = self._c * self.world.terrain_at(self.x, self.y).damping_scale
-        wx, wy = self._wx, self._wy
-        corner = self.z - wx * self.pitch + wy * self.roll
-        corner_rate = self.vz - wx * self.vpitch + wy * self.vroll
-        force = self._k * (road - corner) + damping * (road_rate - corner_rate)
-        self.az = float(force.sum() / ch.mass)
-        a_roll = float((force * wy).sum() / ch.inertia_roll)
-        a_pitch = float(-(force * wx).sum() / ch.inertia_pitch)
+        self.az = heave / ch.mass
+        a_roll = roll / ch.inertia_roll
+        a_pitch = -pitch / ch.inertia_pitch
         self.a_pitch = a_pitch
         self.vz += self.az * dt
         self.vroll += a_roll * dt

@@ -52,7 +52,6 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from services.sim import ground
 from shared.config import Section
 
 CLASSES = ("asphalt", "concrete", "pavers", "cobbles", "tactile", "gravel", "grass", "mulch",
@@ -271,6 +270,8 @@ class Blocks:
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The blocks' height (m) at world points (``ground.block_height``)."""
+        from services.sim import ground
+
         return ground.at_points(ground.block_heights, self.row()[None, :], x, y)
 
 

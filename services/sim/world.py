@@ -2,39 +2,65 @@
 
 from __future__ import annotations
 
+import functools
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 
-from services.sim import ground
 from services.sim.scenario import Scenario
 from services.sim.terrain import Terrain, TerrainParams
+
+if TYPE_CHECKING:
+    from services.sim import ground
 
 REGION_RES = 0.02   # m per cell of the region map
 KEEP_WORLDS = 2     # worlds ``world_of`` keeps built
 
 
 class World:
+    """A scenario's ground.  Its regions are laid out at once; what only the simulator
+    needs (each terrain's height tiles and textures, the compiled ground, the camera's map)
+    is built when first asked, so that a world read for its regions alone (the run
+    watcher's) costs a few milliseconds and never starts numba."""
+
     def __init__(self, scenario: Scenario, seed: int = 0, render_res: float = 0.01):
-        self.scenario = scenario
+        self.scenario, self.seed = scenario, seed
         self.size_x, self.size_y = scenario.size
         self.render_res = render_res
-        background = TerrainParams(terrain=scenario.background)
-        params = [background] + list(scenario.regions)
+        self.params = [TerrainParams(terrain=scenario.background)] + list(scenario.regions)
         self.region_ids = ["background"] + [r.id for r in scenario.regions]
-        self.terrains = [Terrain(p, seed * 1000 + i) for i, p in enumerate(params)]
-        self.classes = [t.kind for t in self.terrains]
+        self.classes = [p.terrain for p in self.params]
         nx, ny = int(np.ceil(self.size_x / REGION_RES)), int(np.ceil(self.size_y / REGION_RES))
         self.region_map = np.zeros((ny, nx), np.int16)
         for i, region in enumerate(scenario.regions, start=1):
             poly = np.array(region.vertices()) / REGION_RES
             cv2.fillPoly(self.region_map, [np.round(poly).astype(np.int32)], int(i))
-        self._bounds = [self._region_bounds(i) for i in range(len(params))]
-        self._flat_elevation = np.array([t.p.elevation for t in self.terrains])
-        self._ramps = [i for i, t in enumerate(self.terrains) if t.p.elevation_to is not None]
-        self.has_steps = bool(self._ramps) or bool(np.any(self._flat_elevation != 0))
-        self.has_soft_ground = any(t.sinkage > 0 for t in self.terrains)
-        self.ground = ground.GroundTables.of(self)
-        self.albedo = self._render_albedo()
+        self.region_map.flags.writeable = False
+        self._bounds = [self._region_bounds(i) for i in range(len(self.params))]
+        flat = np.array([p.elevation for p in self.params])
+        self.has_steps = any(p.elevation_to is not None for p in self.params) or \
+            bool(np.any(flat != 0))
+
+    @functools.cached_property
+    def terrains(self) -> list[Terrain]:
+        return [Terrain(p, self.seed * 1000 + i) for i, p in enumerate(self.params)]
+
+    @functools.cached_property
+    def has_soft_ground(self) -> bool:
+        return any(t.sinkage > 0 for t in self.terrains)
+
+    @functools.cached_property
+    def ground(self) -> ground.GroundTables:
+        """The terrains as the compiled ground takes them (``services.sim.ground``)."""
+        return _ground().GroundTables.of(self)
+
+    @functools.cached_property
+    def albedo(self) -> np.ndarray:
+        """The camera's top-down map of the world (read-only)."""
+        albedo = self._render_albedo()
+        albedo.flags.writeable = False
+        return albedo
 
     def _region_bounds(self, i: int):
         if i == 0:
@@ -62,17 +88,20 @@ class World:
     def elevation(self, x, y) -> np.ndarray:
         """Ground elevation without texture: region elevations, ramps rising linearly from a
         lip at their foot (the lower end: ``lip_vertical`` straight up, the rest 1:2)."""
-        return ground.at_points(ground.elevations, self.ground, x, y)
+        kernels = _ground()
+        return kernels.at_points(kernels.elevations, self.ground, x, y)
 
     def height(self, x, y) -> np.ndarray:
         """Full ground height: elevation plus each terrain's surface texture (its random
         field, and its domes or blocks)."""
-        return ground.at_points(ground.heights, self.ground, x, y)
+        kernels = _ground()
+        return kernels.at_points(kernels.heights, self.ground, x, y)
 
     def sinkage(self, x, y) -> np.ndarray:
         """How deep a wheel sinks at world points once it has rolled in (soft ground): the
         class's sinkage scaled by the soft-spot field."""
-        return ground.at_points(ground.sinkages, self.ground, x, y)
+        kernels = _ground()
+        return kernels.at_points(kernels.sinkages, self.ground, x, y)
 
     def canopy(self, x, y, rng) -> np.ndarray:
         """Height above the ground of lidar returns at world points (vegetation)."""
@@ -135,6 +164,14 @@ class World:
         return r0, r1, c0, c1
 
 
+def _ground():
+    """``services.sim.ground``, imported where a height is first asked (numba takes a
+    process about a second to start)."""
+    from services.sim import ground
+
+    return ground
+
+
 _built: dict[tuple[str, int], World] = {}
 
 
@@ -146,8 +183,6 @@ def world_of(scenario: Scenario, seed: int = 0) -> World:
     world = _built.pop(key, None)
     if world is None:
         world = World(scenario, seed)
-        for array in (world.albedo, world.region_map):
-            array.flags.writeable = False
     _built[key] = world
     while len(_built) > KEEP_WORLDS:
         del _built[next(iter(_built))]

@@ -15,7 +15,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from services.sim.core import Chassis
+from services.sim.chassis import Chassis
 from services.sim.world import World
 from shared import geometry
 from shared import messages as m

@@ -14,7 +14,7 @@ from services.sim.calibrate import (
     measure_served,
     measure_threshold,
 )
-from services.sim.core import Chassis
+from services.sim.chassis import Chassis
 from shared.config import load_config
 
 # `make test` only; the fixture is 26 drives of 18-36 s of sim time (about 70 s here, more on a
