@@ -131,8 +131,8 @@ class SimCore:
             "info": round(cfg.rates.imu_hz),
             "clock": round(cfg.rates.imu_hz / 10),
         }
-        self._accel_bias = self.rng.normal(0, chassis.accel_bias, 3)
-        self._gyro_bias = self.rng.normal(0, chassis.gyro_bias, 3)
+        self._accel_bias = self.rng.normal(0, chassis.accel_bias, 3).tolist()
+        self._gyro_bias = self.rng.normal(0, chassis.gyro_bias, 3).tolist()
         self._imu_noise_std = np.array([chassis.accel_noise] * 3 + [chassis.gyro_noise] * 3)
         self._imu_noise = np.zeros((round(cfg.rates.imu_hz), 6))
         x, y, yaw = scenario.start
@@ -339,18 +339,28 @@ class SimCore:
         return geometry.rpy_to_matrix(self.roll, self.pitch, self.yaw)
 
     def _imu(self) -> m.Imu:
-        r = self.rotation()
-        a_world = np.array([self._a_fwd * math.cos(self.yaw) - self.v * self.w * math.sin(self.yaw),
-                            self._a_fwd * math.sin(self.yaw) + self.v * self.w * math.cos(self.yaw),
-                            self.az + self.ch.com_x * self.a_pitch + G])   # at base_link
         i = self._tick % len(self._imu_noise)
         if i == 0:           # white noise for the next second, drawn at once
             self._imu_noise = self.rng.normal(0, 1, self._imu_noise.shape) * self._imu_noise_std
-        f = r.T @ a_world + self._accel_bias + self._imu_noise[i, :3]
-        # body rates of small roll/pitch with a yaw rate on top
-        gyro = np.array([self.vroll, self.vpitch, self.w]) + self._gyro_bias + self._imu_noise[i, 3:]
-        return m.Imu(header=self._header("base_link"), angular_velocity=m.Vector3.from_array(gyro),
-                     linear_acceleration=m.Vector3.from_array(f))
+        # the specific force in base_link, R^T (a + g z) with R = rotation(), and the body
+        # rates of small roll/pitch with a yaw rate on top, written out on three numbers (the
+        # same arithmetic as numpy's, without its cost per call, at 200 Hz)
+        cr, sr = math.cos(self.roll), math.sin(self.roll)
+        cp, sp = math.cos(self.pitch), math.sin(self.pitch)
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        a = (self._a_fwd * cy - self.v * self.w * sy, self._a_fwd * sy + self.v * self.w * cy,
+             self.az + self.ch.com_x * self.a_pitch + G)                   # at base_link
+        columns = ((cy * cp, sy * cp, -sp),
+                   (cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr),
+                   (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr))
+        noise = self._imu_noise[i].tolist()
+        f = [(c[0] * a[0] + c[1] * a[1]) + c[2] * a[2] + bias + n
+             for c, bias, n in zip(columns, self._accel_bias, noise[:3])]
+        gyro = [rate + bias + n for rate, bias, n in
+                zip((self.vroll, self.vpitch, self.w), self._gyro_bias, noise[3:])]
+        return m.Imu(header=self._header("base_link"),
+                     angular_velocity=m.Vector3(x=gyro[0], y=gyro[1], z=gyro[2]),
+                     linear_acceleration=m.Vector3(x=f[0], y=f[1], z=f[2]))
 
     def _pose(self) -> m.Pose:
         q = geometry.rpy_to_quat(self.roll, self.pitch, self.yaw)
