@@ -57,12 +57,14 @@ def baseline(folder: str, seconds: float, scenario: str, repeat: int) -> dict[st
 
 
 def build_s(scene, repeat: int) -> float:
-    """The best time of ``repeat`` builds of ``scene``'s world."""
+    """The best time of ``repeat`` builds of ``scene``'s world, all that the simulator
+    reads of it (a world builds its terrains and the camera's map when first asked)."""
     from services.sim.world import World
 
     def once() -> float:
         t0 = time.perf_counter()
-        World(scene, seed=0)
+        world = World(scene, seed=0)
+        world.ground, world.albedo       # noqa: B018 (built when first read)
         return time.perf_counter() - t0
     return min(once() for _ in range(repeat))
 
