@@ -23,8 +23,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from services.sim.terrain import DOME_TOP, SOFT_RES, SOFT_SPREAD, TILE_RES
+from services.sim.world import REGION_RES
+
 PLAIN, TACTILE, BLOCKS = 0, 1, 2          # a terrain's surface, after its random field
 F32 = np.float32
+SPREAD = F32(SOFT_SPREAD)      # the soft spots' spread, as numpy multiplied it: in float32
 
 
 class GroundTables(NamedTuple):
@@ -37,19 +41,16 @@ class GroundTables(NamedTuple):
     tile_res: float              # m per tile sample
     soft: np.ndarray             # float32 (terrains, n + 1, n + 1): soft-spot fields
     soft_res: float
-    sink: np.ndarray             # float64 (terrains, 3): sinkage, spread, on (1) or none (0)
+    sinkage: np.ndarray          # float64 (terrains,): m, 0 where the ground is firm
     tactile: np.ndarray          # float64 (terrains, 4): spacing, base radius, top, height
     blocks: np.ndarray           # float64 (terrains, 8): Blocks' fields, bond as metres
     elevation: np.ndarray        # float64 (terrains, 11): see _elevation
 
     @classmethod
     def of(cls, world) -> GroundTables:
-        from services.sim.terrain import DOME_TOP, SOFT_RES, SOFT_SPREAD, TILE_RES
-        from services.sim.world import REGION_RES
-
         n = len(world.terrains)
         kind = np.zeros(n, np.int64)
-        sink, tactile = np.zeros((n, 3)), np.zeros((n, 4))
+        tactile = np.zeros((n, 4))
         blocks, elevation = np.zeros((n, 8)), np.zeros((n, 11))
         for i, t in enumerate(world.terrains):
             p = t.p
@@ -60,7 +61,6 @@ class GroundTables(NamedTuple):
             elif t.blocks is not None:
                 kind[i] = BLOCKS
                 blocks[i] = t.blocks.row()
-            sink[i] = (t.sinkage, SOFT_SPREAD, float(t.sinkage > 0))
             elevation[i, 0] = p.elevation
             if p.elevation_to is not None:
                 x0, y0, x1, y1 = world._bounds[i]
@@ -72,7 +72,8 @@ class GroundTables(NamedTuple):
                                     p.lip, p.lip_vertical)
         return cls(world.region_map, 1 / REGION_RES, kind,
                    np.stack([t.tile for t in world.terrains]), TILE_RES,
-                   np.stack([t._soft for t in world.terrains]), SOFT_RES, sink, tactile, blocks,
+                   np.stack([t._soft for t in world.terrains]), SOFT_RES,
+                   np.array([t.sinkage for t in world.terrains], float), tactile, blocks,
                    elevation)
 
 
@@ -212,12 +213,12 @@ def sinkages(g, x, y, out):
     """``Terrain.sinkage_at`` (in float32, as numpy computed it) where the ground is soft."""
     for j in range(x.size):
         i = region(g, x[j], y[j])
-        s = g.sink
-        if s[i, 2] == 0.0:
+        sinkage = g.sinkage[i]
+        if sinkage <= 0.0:
             out[j] = 0.0
             continue
         soft = sample(g.soft, i, x[j] / g.soft_res, y[j] / g.soft_res)
-        out[j] = F32(s[i, 0]) * min(max(F32(1.0) + F32(s[i, 1]) * soft, F32(0.2)), F32(2.5))
+        out[j] = F32(sinkage) * min(max(F32(1.0) + SPREAD * soft, F32(0.2)), F32(2.5))
 
 
 @njit(cache=True, inline="always")

@@ -34,7 +34,7 @@ def flat_blocks(joint: float, depth: float) -> ground.GroundTables:
         region_map=np.zeros((100, 100), np.int16), cells_per_m=50.0,
         kind=np.array([ground.BLOCKS]), tiles=np.zeros((1, n + 1, n + 1), np.float32),
         tile_res=0.01, soft=np.zeros((1, n + 1, n + 1), np.float32), soft_res=0.02,
-        sink=np.zeros((1, 3)), tactile=np.zeros((1, 4)), blocks=blocks,
+        sinkage=np.zeros(1), tactile=np.zeros((1, 4)), blocks=blocks,
         elevation=np.zeros((1, 11)))
 
 
