@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from shared.comfort import COMFORTABLE_RIDE, RIDE_FULL_SCALE
 from shared.config import Section
@@ -87,9 +88,12 @@ class PlannerSettings(Section):
     route_size: float = Field(default=40.0, gt=4, description="m, square: the route memory")
     route_resolution: float = Field(default=0.2, gt=0, description="m per route cell")
     route_rate_hz: float = Field(default=2.0, gt=0, description="route searches, sensor time")
-    route_unknown_cost: float = Field(default=0.05, ge=0, le=1, description=(
-        "comfort cost of a cell never seen: optimistic (as cheap as smooth ground, 0.1 m/s²), "
-        "so the route looks for a smooth way round before it has seen one"))
+    route_unknown_cost: float | Literal["median"] = Field(
+        default=0.05, description=(
+            "comfort cost of a cell never seen: optimistic (as cheap as smooth ground, "
+            "0.1 m/s²), so the route looks for a smooth way round before it has seen one; "
+            "\"median\": the median of the costs the route memory holds, each backend's own "
+            "scale (an ablation: docs/protocol.md)"))
     route_cost_decay: float = Field(default=120.0, gt=0, description="s a cost is remembered")
     route_obstacle_decay: float = Field(default=600.0, gt=0, description=(
         "s an obstacle is remembered: long, so a dead end stays known while backing out"))
@@ -98,3 +102,16 @@ class PlannerSettings(Section):
         "one followed (no back and forth between two near-equal ways round)"))
     carrot_distance: float = Field(default=2.5, gt=0, description=(
         "m along the route: the point the local planner steers toward"))
+
+    @field_validator("route_unknown_cost", mode="before")
+    @classmethod
+    def _cost_or_median(cls, value):
+        if value == "median":
+            return value
+        try:
+            cost = float(value)
+        except (TypeError, ValueError):
+            cost = math.nan
+        if not 0.0 <= cost <= 1.0:
+            raise ValueError(f'a cost from 0 to 1 or "median", not {value!r}')
+        return cost

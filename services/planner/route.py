@@ -81,18 +81,26 @@ class RouteMemory:
             self.obstacle.write(x[sel], y[sel], blocked[sel].astype(np.float32), stamp)
 
     def plan(self, start: tuple[float, float], goal: tuple[float, float], stamp: int, *,
-             comfort_weight: float, unknown_cost: float, clearance: float, cost_decay_ns: int,
+             comfort_weight: float, unknown_cost: float | str, clearance: float,
+             cost_decay_ns: int,
              obstacle_decay_ns: int, keep: Route | None = None,
              keep_margin: float = 0.15, half_track: float = 0.0) -> Route | None:
         """The cheapest route from ``start`` to ``goal`` (clamped into the memory), or None
-        when the goal cannot be reached over what is known.  ``keep``: the route followed so
+        when the goal cannot be reached over what is known.  ``unknown_cost``: a cell never
+        seen costs this, or with ``"median"`` the median of the fresh costs (0 with none yet).
+        ``keep``: the route followed so
         far, kept (from the chair on) while it is still passable and costs at most
         ``keep_margin`` more than the cheapest: two near-equal ways do not make the chair
         turn back and forth."""
         grid = self.cost
         n = grid.n
         comfort = grid.fresh(stamp, cost_decay_ns)
-        comfort = np.where(np.isfinite(comfort), comfort, unknown_cost).astype(np.float32)
+        seen = np.isfinite(comfort)
+        if unknown_cost == "median":         # the backend's own scale: what it has seen
+            unknown = float(np.median(comfort[seen])) if seen.any() else 0.0
+        else:
+            unknown = float(unknown_cost)
+        comfort = np.where(seen, comfort, unknown).astype(np.float32)
         comfort = cv2.blur(comfort, (3, 3))                 # one cell's noise is not a detour
         reach = int(round(half_track / self.res))
         if reach:
@@ -114,7 +122,7 @@ class RouteMemory:
             rr, cc = np.ogrid[rs, cs]
             opened = ((rr - r) ** 2 + (cc - c) ** 2 <= k * k) & np.isinf(costs[rs, cs]) \
                 & ~blocked[rs, cs]
-            costs[rs, cs][opened] = 1.0 + comfort_weight * unknown_cost
+            costs[rs, cs][opened] = 1.0 + comfort_weight * unknown
         mcp = MCP_Geometric(costs, fully_connected=True)
         cumulative, _ = mcp.find_costs([(int(r0), int(c0))], [goal_cell])
         total = float(cumulative[goal_cell])

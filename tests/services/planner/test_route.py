@@ -59,6 +59,29 @@ def test_the_route_goes_round_costly_ground_when_the_detour_is_worth_it():
     assert np.abs(straight.points[:, 1]).max() < 0.05             # no comfort: straight on
 
 
+def test_never_seen_ground_costs_the_median_of_the_seen_with_median():
+    """A 2 m corridor seen at 0.33 (the semantic table's sidewalk), the rest never seen: at
+    the optimistic 0.05 the route leaves the corridor for the unseen ground beside it; at
+    ``"median"`` unseen ground costs what the corridor does, and the route is the straight
+    line.  Nothing seen yet: the median mode is a uniform grid, the straight line too."""
+    memory = RouteMemory(40.0, 0.2)
+    memory.recentre(0.0, 0.0)
+    xs, ys = np.meshgrid(np.arange(-1.0, 12.0, 0.1), np.arange(-1.0, 1.0, 0.1))
+    memory.add_costs(xs.ravel(), ys.ravel(), np.full(xs.size, 0.33), 1)
+    optimistic = plan(memory, (0.0, 0.0), (10.0, 0.0), unknown_cost=0.05)
+    assert np.abs(optimistic.points[:, 1]).max() > 1.0            # off the corridor
+    median = plan(memory, (0.0, 0.0), (10.0, 0.0), unknown_cost="median")
+    assert np.abs(median.points[:, 1]).max() < 0.05
+    unseen = RouteMemory(40.0, 0.2)
+    unseen.recentre(0.0, 0.0)
+    assert np.abs(plan(unseen, (0.0, 0.0), (10.0, 0.0), unknown_cost="median")
+                  .points[:, 1]).max() < 0.05
+    assert PlannerSettings(route_unknown_cost="median").route_unknown_cost == "median"
+    for bad in ("mean", 1.5, -0.1):
+        with pytest.raises(ValueError, match="route_unknown_cost"):
+            PlannerSettings(route_unknown_cost=bad)
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("backend", ["rca", "semantic", "geometric"])
 def test_a_uniform_walkway_is_driven_in_a_straight_line(backend):
