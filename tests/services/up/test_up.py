@@ -11,7 +11,7 @@ import pytest
 
 from services.planner.config import PlannerSettings
 from services.planner.core import Smoother
-from shared.mcapio import info, read_metadata
+from shared.mcapio import info, read, read_metadata
 from tests.conftest import free_port, wait_until
 from tests.stack import Up, stack_pids
 
@@ -61,6 +61,12 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
                 "planner/status", "stats/terrain", "stats/planner"):
         assert key in keys, key
     assert got.complete
+    # nothing is lost between the stack and the file: every costmap this test saw within the
+    # span the recording covers is in it (a CI run once lacked 3 of 85, uncounted)
+    recorded = {r.publish_time for r in read([path]) if r.topic.endswith("/terrain/costmap")
+                and r.valid}
+    span = [s for s in stamps if min(recorded) <= s <= max(recorded)]
+    assert len(span) > 20 and not set(span) - recorded, sorted(set(span) - recorded)
     # the session names the models that made its costmaps, before and after the swap
     served = read_metadata(path)[0]["rca.models"]
     assert served["geometric"] == "geometric"
