@@ -2,10 +2,11 @@
 
 Each key is one channel (topic = the full key, message encoding ``msgpack``)
 with the JSON Schema of its message model.  Each file's ``rca.models`` metadata names the
-models that made its costmaps (model id -> backend), as the costmaps say.  A payload that fails to decode is
-still recorded, byte for byte, on a flagged channel of the same topic (channel
-metadata ``rca.invalid = true``, no schema).  ``log_time`` is the receive time
-(wall clock, ns), ``publish_time`` the header stamp (sensor time).
+models that made its costmaps (model id -> backend), as the costmaps say, and
+``rca.missing`` counts per key the messages its publisher numbered that the file lacks.
+A payload that fails to decode is still recorded, byte for byte, on a flagged channel of
+the same topic (channel metadata ``rca.invalid = true``, no schema).  ``log_time`` is the
+receive time (wall clock, ns), ``publish_time`` the header stamp (sensor time).
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ class SessionWriter:
         self.first_log_time: int | None = None
         self.counts: dict[str, int] = {}
         self.models: dict[str, str] = {}     # model id -> backend, in the order first served
+        self.missing: dict[str, int] = {}    # key name -> messages its publisher sent, not here
+        self._seq: dict[str, int] = {}       # key name -> the last header.seq recorded
+        self.missing_total = 0
 
     @property
     def bytes(self) -> int:
@@ -89,6 +93,8 @@ class SessionWriter:
             if model is not None:
                 msg = decode(model, payload, key)
                 stamp, valid = msg.header.stamp, True
+                if topic(name).rate_hz is not None:
+                    self._count_missing(name, msg.header.seq)
                 if isinstance(msg, m.Costmap) and msg.model_id:
                     self.models.setdefault(msg.model_id, msg.backend)
         except (KeyError, DecodeError):
@@ -102,6 +108,17 @@ class SessionWriter:
             self.first_log_time = log_time
         return valid
 
+    def _count_missing(self, name: str, seq: int) -> None:
+        """A periodic key's publisher numbers what it sends (``header.seq``): a jump forward
+        is messages that never reached this file, whatever lost them (the bus, or a
+        recorder's full queue); a step back is a new publisher (a restart).  Keys without a
+        rate (the goal, the estop) have a publisher per tool, so their numbers mean nothing."""
+        last = self._seq.get(name)
+        self._seq[name] = seq
+        if last is not None and seq > last + 1:
+            self.missing[name] = self.missing.get(name, 0) + seq - last - 1
+            self.missing_total += seq - last - 1
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.writer.add_metadata(name, {k: str(v) for k, v in data.items()})
 
@@ -112,6 +129,7 @@ class SessionWriter:
     def close(self) -> None:
         try:
             self.metadata("rca.models", self.models)
+            self.metadata("rca.missing", {k: str(v) for k, v in self.missing.items()})
             self.writer.finish()
         finally:
             self._file.close()

@@ -32,7 +32,7 @@ from typing import Any
 
 from shared.config import Limits
 from shared.keys import IDENTITIES, OWN, TOPICS, askers, writers
-from shared.transport import ROUTER_TX_QUEUES
+from shared.transport import TX_QUEUES
 
 CN_SUFFIX = ".rca"
 SECURE_ROUTER = "tls/127.0.0.1:7448"
@@ -428,7 +428,7 @@ def router_config(directory: str | Path, listen: list[str], check: bool = True,
                   vehicles: list[str] | None = None, ros_domain: int = 0) -> dict[str, Any]:
     """A whole zenohd config: TLS with mTLS on ``listen``, the access rules for ``vehicles``
     (default: those the router's folder lists), the message limits of the key table, the
-    send queues of ``rca router``, no scouting, shared memory passed on between clients of
+    send queues of every session, no scouting, shared memory passed on between clients of
     this host."""
     names = router_names(directory) if check else None
     if vehicles is None:
@@ -440,7 +440,7 @@ def router_config(directory: str | Path, listen: list[str], check: bool = True,
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"link": {"tls": router_tls(directory, check),
                                    "rx": {"max_message_size": largest_message()},
-                                   "tx": {"queue": {"size": ROUTER_TX_QUEUES}}},
+                                   "tx": {"queue": {"size": TX_QUEUES}}},
                           "shared_memory": {"enabled": True}},
             "access_control": acl(vehicles, ros_domain, names or None),
             "low_pass_filter": low_pass_filter()}

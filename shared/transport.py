@@ -18,13 +18,14 @@ PRIORITY = {"real_time": zenoh.Priority.REAL_TIME, "data_high": zenoh.Priority.D
             "data": zenoh.Priority.DATA}
 
 
-# The router's send queue to each client, in batches of up to 64 kB, per priority (zenoh's
+# Each session's send queue per link, in batches of up to 64 kB, per priority (zenoh's
 # default: 2 each).  Samples put with congestion control DROP (all but a replay's) are dropped
-# by the router after 1 ms of a full queue, so a client that stops reading for a moment lost
-# them: the recorder, writing, lost a costmap now and then (in 4 of 10 runs of the recording
-# test beside an evaluation, none of them counted anywhere; 0 of 10 with 16 batches).
-ROUTER_TX_QUEUES = {"control": 2, "real_time": 2, "interactive_high": 2, "interactive_low": 2,
-                    "data_high": 16, "data": 16, "data_low": 2, "background": 2}
+# after 1 ms of a full queue, by the publisher or by the router for one client alone, and
+# nobody counts them: a process kept off the CPU for a moment by the others (the machine's
+# 2 cores, an evaluation beside) made the recorder lose a costmap now and then
+# (docs/reliability.md, "A reader that stalls").
+TX_QUEUES = {"control": 2, "real_time": 2, "interactive_high": 2, "interactive_low": 2,
+             "data_high": 16, "data": 16, "data_low": 2, "background": 2}
 
 
 def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
@@ -41,6 +42,7 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
     conf.insert_json5("listen/endpoints", json.dumps(z.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(z.shared_memory))
+    conf.insert_json5("transport/link/tx/queue/size", json.dumps(TX_QUEUES))
     # only the payloads the bus writes into its own pool go through shared memory (Bus.payload,
     # SHM_MIN_BYTES): zenoh's own copy of every message over 3 kB into a 16 MB pool per
     # process stays mapped in each reader after that process dies (docs/reliability.md)
@@ -51,7 +53,6 @@ def zenoh_config(cfg: VehicleConfig, mode: str | None = None,
                       json.dumps(security.largest_message(cfg.limits)))
     if mode == "router":
         conf.insert_json5("low_pass_filter", json.dumps(security.low_pass_filter(cfg.limits)))
-        conf.insert_json5("transport/link/tx/queue/size", json.dumps(ROUTER_TX_QUEUES))
     if z.certs:
         if mode == "router":
             conf.insert_json5("transport/link/tls", json.dumps(security.router_tls(z.certs)))

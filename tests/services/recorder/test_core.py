@@ -31,6 +31,21 @@ def test_filters_follow_key_expressions():
     assert not core.wanted("rca/wheelchair/state") and not core.wanted("rca/other/odom")
 
 
+def test_the_file_counts_what_a_publisher_numbered_and_it_lacks(tmp_path):
+    """``rca.missing``: the IMU's publisher numbered 0-6 and 3 and 4 never came (2 missing);
+    it restarted and counted from 0 again (no loss).  The goal has a publisher per tool, so
+    its numbers count nothing."""
+    core = RecorderCore(RecorderSettings(), "wheelchair", str(tmp_path))
+    path = core.start({"vehicle": "wheelchair"}, now_ns=0)
+    for t, i in enumerate([0, 1, 2, 5, 6, 0, 1]):
+        core.record(KEY, imu(i), log_time=t)
+    for t, seq in enumerate([4, 0, 9]):
+        goal = m.Goal(header=m.Header(stamp=t, seq=seq), point=m.Point2D(x=1.0, y=2.0))
+        core.record("rca/wheelchair/goal", encode(goal), log_time=10 + t)
+    core.stop()
+    assert read_metadata(path)[0]["rca.missing"] == {"sensors/imu": "2"}
+
+
 def test_a_session_file_has_schemas_exact_bytes_and_flags_garbage(tmp_path):
     core = RecorderCore(RecorderSettings(), "wheelchair", str(tmp_path))
     path = core.start({"vehicle": "wheelchair"}, now_ns=0)

@@ -67,6 +67,7 @@ def test_up_reaches_the_goal_swaps_backend_live_and_records_every_key(tmp_path, 
                 and r.valid}
     span = [s for s in stamps if min(recorded) <= s <= max(recorded)]
     assert len(span) > 20 and not set(span) - recorded, sorted(set(span) - recorded)
+    assert read_metadata(path)[0]["rca.missing"] == {}     # by the publishers' own count
     # the session names the models that made its costmaps, before and after the swap
     served = read_metadata(path)[0]["rca.models"]
     assert served["geometric"] == "geometric"
