@@ -129,12 +129,13 @@ class RecorderNode:
         with self._cond:
             self._accepting = False
         if not self._drain(STOP_WAIT_S):
-            with self._cond:           # the disk is too slow: what is still queued is lost
-                for key, _, _ in self._queue:
+            with self._cond:           # the disk is too slow: what is still queued is lost,
+                for key, _, _ in self._queue:       # and the batch in flight is written
                     self._drop(key)
                 self._queue.clear()
                 self._queued_bytes = 0
-        with self._lock:              # after the batch in flight: it is written
+                self._cond.wait_for(lambda: not self._in_flight)
+        with self._lock:
             files = self.core.stop(dict(self.drops))
         if files:
             log.info("recorded %d messages to %s", self.core.messages,
@@ -219,9 +220,10 @@ class RecorderNode:
                 self._queue.clear()
                 self._queued_bytes = 0
                 self._in_flight = len(batch)
-            with self._lock:
-                for key, payload, log_time in batch:
+            for key, payload, log_time in batch:    # the lock a message at a time: a status
+                with self._lock:                      # waits for one write, not a batch's
                     self.core.record(key, payload, log_time)
+            with self._lock:
                 now = time.time_ns()
                 self.core.tick(now)
                 self._watch_disk(now)
