@@ -14,7 +14,7 @@ from __future__ import annotations
 import builtins
 import json
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,7 +62,7 @@ class SessionWriter:
         self.models: dict[str, str] = {}     # model id -> backend, in the order first served
         self.missing: dict[str, int] = {}    # key name -> messages its publisher sent, not here
         self._seq: dict[str, int] = {}       # key name -> the last header.seq recorded
-        self.missing_total = 0
+        self.missing_total = 0               # their sum: an int the stats thread can read
 
     @property
     def bytes(self) -> int:
@@ -89,11 +89,12 @@ class SessionWriter:
         model, stamp, valid = None, log_time, False
         try:
             name = self.keys.name_of(key)
-            model = topic(name).model
+            entry = topic(name)
+            model = entry.model
             if model is not None:
                 msg = decode(model, payload, key)
                 stamp, valid = msg.header.stamp, True
-                if topic(name).rate_hz is not None:
+                if entry.rate_hz is not None:
                     self._count_missing(name, msg.header.seq)
                 if isinstance(msg, m.Costmap) and msg.model_id:
                     self.models.setdefault(msg.model_id, msg.backend)
@@ -119,7 +120,7 @@ class SessionWriter:
             self.missing[name] = self.missing.get(name, 0) + seq - last - 1
             self.missing_total += seq - last - 1
 
-    def metadata(self, name: str, data: dict[str, str]) -> None:
+    def metadata(self, name: str, data: Mapping[str, object]) -> None:
         self.writer.add_metadata(name, {k: str(v) for k, v in data.items()})
 
     def flush(self) -> None:
@@ -129,7 +130,7 @@ class SessionWriter:
     def close(self) -> None:
         try:
             self.metadata("rca.models", self.models)
-            self.metadata("rca.missing", {k: str(v) for k, v in self.missing.items()})
+            self.metadata("rca.missing", self.missing)
             self.writer.finish()
         finally:
             self._file.close()

@@ -82,16 +82,14 @@ class RouteMemory:
 
     def plan(self, start: tuple[float, float], goal: tuple[float, float], stamp: int, *,
              comfort_weight: float, unknown_cost: float | str, clearance: float,
-             cost_decay_ns: int,
-             obstacle_decay_ns: int, keep: Route | None = None,
+             cost_decay_ns: int, obstacle_decay_ns: int, keep: Route | None = None,
              keep_margin: float = 0.15, half_track: float = 0.0) -> Route | None:
         """The cheapest route from ``start`` to ``goal`` (clamped into the memory), or None
         when the goal cannot be reached over what is known.  ``unknown_cost``: a cell never
         seen costs this, or with ``"median"`` the median of the fresh costs (0 with none yet).
-        ``keep``: the route followed so
-        far, kept (from the chair on) while it is still passable and costs at most
-        ``keep_margin`` more than the cheapest: two near-equal ways do not make the chair
-        turn back and forth."""
+        ``keep``: the route followed so far, kept (from the chair on) while it is still
+        passable and costs at most ``keep_margin`` more than the cheapest: two near-equal
+        ways do not make the chair turn back and forth."""
         grid = self.cost
         n = grid.n
         comfort = grid.fresh(stamp, cost_decay_ns)

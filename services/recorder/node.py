@@ -158,7 +158,7 @@ class RecorderNode:
     def _counters(self) -> dict[str, int]:
         out = {"recording": int(self.core.recording), "recorded": self.core.messages,
                "invalid": self.core.invalid, "dropped": sum(self.drops.values()),
-               "missing": self.core.writer.missing_total if self.core.writer else 0,
+               "missing": getattr(self.core.writer, "missing_total", 0),   # None: 0
                "queued_bytes": self._queued_bytes, "disk_floor_mb": self.core.floor // 10**6,
                "stopped_at_floor": int(self.core.stopped is not None)}
         if self._free is not None:
