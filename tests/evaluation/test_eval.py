@@ -23,17 +23,29 @@ from shared.mcapio import read
 MODELS = Path(__file__).parents[2] / "models"
 
 
-# the quick evaluation's set-up is 5 recorded, filmed runs: about 60 s here, three times that
-# beside a loaded suite, so the guard of the tests that use it against a hang is longer than
-# pytest's 180 s (as the feel calibration's)
+# the quick evaluation's set-up is 5 runs (about 35 s of CPU here) and the filmed one's 2
+# recorded, filmed runs of 12 s; beside a loaded suite that can take three times as long, so
+# the guard of the tests that use them against a hang is longer than pytest's 180 s (as the
+# feel calibration's)
 SLOW_SETUP = pytest.mark.timeout(600)
+FILMED = ("rca", "geometric")
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    assert main(["eval", "--quick", "--out", str(out / "report"), "--models", str(MODELS),
-                 "--record", str(out / "runs"), "--videos"]) == 0
+    assert main(["eval", "--quick", "--out", str(out / "report"), "--models", str(MODELS)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def filmed(tmp_path_factory):
+    """Two runs of the quick scene, cut at 12 s, recorded and filmed (recording and filming
+    cost as much CPU as the runs, so only these do)."""
+    out = tmp_path_factory.mktemp("filmed")
+    assert main(["eval", "--quick", "--backends", *FILMED, "--limit", "12", "--out",
+                 str(out / "report"), "--models", str(MODELS), "--record", str(out / "runs"),
+                 "--videos"]) == 0
     return out
 
 
@@ -60,10 +72,11 @@ def test_quick_evaluation_writes_every_section(quick):
 
 @pytest.mark.integration
 @SLOW_SETUP
-def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(quick):
-    results = json.loads((quick / "report" / "results.json").read_text())
+def test_pmi_of_a_recorded_run_is_the_pmi_of_its_recorded_imu(filmed):
+    results = json.loads((filmed / "report" / "results.json").read_text())
+    assert len(results["runs"]) == len(FILMED)
     for run in results["runs"]:
-        path = quick / "runs" / f"{run['scene']}_{run['backend']}_{run['seed']}.mcap"
+        path = filmed / "runs" / f"{run['scene']}_{run['backend']}_{run['seed']}.mcap"
         states = [decode(m.VehicleState, r.data, r.topic) for r in read([path])
                   if r.topic.endswith("/state")]
         stamps = np.array([s.header.stamp for s in states])
@@ -153,20 +166,20 @@ def test_command_peaks_and_path_metrics_by_hand():
 
 @pytest.mark.integration
 @SLOW_SETUP
-def test_videos_for_a_human_study_are_playable_and_keyed(quick, tmp_path):
+def test_videos_for_a_human_study_are_playable_and_keyed(filmed, tmp_path):
     import csv
 
     from evaluation.video import read_back
 
-    folder = quick / "report" / "videos"
+    folder = filmed / "report" / "videos"
     videos = sorted(folder.glob("video_*.mp4"))
-    assert len(videos) == len(backend_names())
+    assert len(videos) == len(FILMED)
     for v in videos:
         frames, width, height = read_back(v)
-        assert frames > 100 and (width, height) == (960, 512)   # 5 Hz over a ~30 s run
+        assert frames >= 55 and (width, height) == (960, 512)   # 5 Hz over a 12 s run
     with open(folder / "key.csv", newline="") as f:
         key = list(csv.DictReader(f))
-    assert sorted(r["backend"] for r in key) == sorted(backend_names())
+    assert sorted(r["backend"] for r in key) == sorted(FILMED)
     assert {r["video"] for r in key} == {v.name for v in videos}
     with open(folder / "rankings.csv", newline="") as f:
         template = list(csv.DictReader(f))
