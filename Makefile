@@ -23,15 +23,17 @@ demo: $(STAMP)
 # a time, first in line for the CPU (their bounds are in wall time), and the tests in sensor
 # time on one worker per core (pytest-xdist; a file's tests on one worker, so a module's
 # fixture is built once) at the lowest priority, taking what the real-time stacks leave.
-# The sensor lane's output follows the real-time lane's.
+# The type check runs beside them at the lowest priority too.  The sensor lane's output and
+# the type check's follow the real-time lane's.
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m mypy
-	@log=$$(mktemp); \
+	@log=$$(mktemp); types=$$(mktemp); \
 		nice -n 19 $(PY) -m pytest -n auto --dist loadfile -m "not realtime" --durations=25 >$$log 2>&1 & \
-		lane=$$!; $(PY) -m pytest -m realtime --durations=10; realtime=$$?; \
-		wait $$lane; sensor=$$?; cat $$log; rm -f $$log; \
-		test $$sensor -eq 0 && test $$realtime -eq 0
+		lane=$$!; nice -n 19 $(PY) -m mypy >$$types 2>&1 & checker=$$!; \
+		$(PY) -m pytest -m realtime --durations=10; realtime=$$?; \
+		wait $$lane; sensor=$$?; wait $$checker; mypy=$$?; \
+		cat $$log $$types; rm -f $$log $$types; \
+		test $$sensor -eq 0 && test $$realtime -eq 0 && test $$mypy -eq 0
 
 # the quick lane while you work: lint, types and the tests that start no stack and take
 # no more than a second or so (under a minute on 2 cores); make test runs everything
