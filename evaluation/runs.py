@@ -178,13 +178,14 @@ def run_lockstep(scene, backend: str, seed: int, cfg, limit_s: float,
     sinks: list[Callable[[str, m.Message], object]] = []
     writer = film = None
     if record is not None:
+        from shared.codec import encode
         from shared.mcapio import SessionWriter
 
         writer = session = SessionWriter(record, cfg.vehicle_id)
 
         def record_one(key: str, msg: m.Message) -> None:
             assert isinstance(msg, m.Stamped)        # every key of a run is
-            session.add_message(key, msg)
+            session.add(session.keys[key], encode(msg), msg.header.stamp)
 
         sinks.append(record_one)
     if video is not None:

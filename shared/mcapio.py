@@ -22,7 +22,7 @@ from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from shared import messages as m
-from shared.codec import DecodeError, decode, encode
+from shared.codec import DecodeError, decode
 from shared.keys import Keys, topic
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -85,42 +85,21 @@ class SessionWriter:
         return cid
 
     def add(self, key: str, payload: builtins.bytes, log_time: int) -> bool:
-        """Record one payload as it came (from the bus); returns whether it decoded as its
-        key's model (it is written either way, flagged if not)."""
-        name: str | None = None
-        msg: m.Stamped | None = None
+        """Record one payload; returns whether it decoded (it is written either way)."""
+        model, stamp, valid = None, log_time, False
         try:
             name = self.keys.name_of(key)
-            model = topic(name).model
+            entry = topic(name)
+            model = entry.model
             if model is not None:
                 msg = decode(model, payload, key)
+                stamp, valid = msg.header.stamp, True
+                if entry.rate_hz is not None:
+                    self._count_missing(name, msg.header.seq)
+                if isinstance(msg, m.Costmap) and msg.model_id:
+                    self.models.setdefault(msg.model_id, msg.backend)
         except (KeyError, DecodeError):
             pass
-        self._write(key, payload, log_time, name, msg)
-        return msg is not None
-
-    def add_message(self, name: str, msg: m.Stamped) -> None:
-        """Record a message this process made, on key ``name``, logged at its stamp: its
-        bytes as ``add`` would write them, not decoded again (a model instance is valid)."""
-        model = topic(name).model
-        if model is None or not isinstance(msg, model):
-            raise TypeError(f"{name} carries {model.__name__ if model else 'no model'}, "
-                            f"not {type(msg).__name__}")
-        self._write(self.keys[name], encode(msg), msg.header.stamp, name, msg)
-
-    def _write(self, key: str, payload: builtins.bytes, log_time: int, name: str | None,
-               msg: m.Stamped | None) -> None:
-        """Write a payload: with ``msg`` (what it decoded to) on its key's channel, stamped and
-        counted; without, on the key's flagged channel."""
-        model, stamp = None, log_time
-        if msg is not None and name is not None:
-            entry = topic(name)
-            model, stamp = entry.model, msg.header.stamp
-            if entry.rate_hz is not None:
-                self._count_missing(name, msg.header.seq)
-            if isinstance(msg, m.Costmap) and msg.model_id:
-                self.models.setdefault(msg.model_id, msg.backend)
-        valid = model is not None
         self.writer.add_message(self._channel(key, valid, model), log_time=log_time,
                                 data=payload, publish_time=stamp)
         self.messages += 1
@@ -128,6 +107,7 @@ class SessionWriter:
         self.counts[key] = self.counts.get(key, 0) + 1
         if self.first_log_time is None:
             self.first_log_time = log_time
+        return valid
 
     def _count_missing(self, name: str, seq: int) -> None:
         """A periodic key's publisher numbers what it sends (``header.seq``): a jump forward

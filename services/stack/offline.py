@@ -16,6 +16,7 @@ from services.recorder.core import session_metadata
 from services.sim.core import SimCore
 from services.stack.compose import make_core
 from shared import messages as m
+from shared.codec import encode
 from shared.mcapio import SessionWriter
 from shared.wiring import LockStep
 
@@ -34,7 +35,7 @@ def record(core: SimCore, path: str | Path, duration_s: float = 0.0, progress=No
                                     "source": "rca sim --record"})
     def sink(key: str, msg: m.Message) -> None:
         assert isinstance(msg, m.Stamped)        # every key the sim and estimator put is
-        writer.add_message(key, msg)
+        writer.add(writer.keys[key], encode(msg), msg.header.stamp)
 
     loop = LockStep([core, make_core("estimator", cfg)], sink=sink)     # RECORDING
     next_tick = 1e9

@@ -38,6 +38,7 @@ def import_bag(bag: str | Path, out: str | Path, cfg) -> Imported:
     from services.drivers.core import DriversCore
     from services.recorder.core import session_metadata
     from services.ros2.sensors import SENSORS
+    from shared.codec import encode
     from shared.mcapio import SessionWriter
 
     out = Path(out)
@@ -75,7 +76,7 @@ def import_bag(bag: str | Path, out: str | Path, cfg) -> Imported:
                 result.messages[conn.topic] = result.messages.get(conn.topic, 0) + 1
                 if msg is not None:            # TF feeds the frames only
                     assert sensor.key is not None
-                    writer.add_message(sensor.key, msg)
+                    writer.add(writer.keys[sensor.key], encode(msg), msg.header.stamp)
         for topic, n in result.refused.items():
             if topic not in result.messages:
                 raise BagError(f"{topic}: every sample refused ({n}): "

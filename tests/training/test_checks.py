@@ -12,7 +12,7 @@ from services.cli import main
 from services.sim.core import SimCore
 from services.sim.scenario import Scenario
 from shared import messages as m
-from shared.codec import decode
+from shared.codec import decode, encode
 from shared.config import load_config
 from shared.keys import model_of
 from shared.mcapio import SessionWriter, read
@@ -42,7 +42,8 @@ def _drive(path: Path, scene: Scenario, speeds: list[tuple[float, float]]) -> Pa
     core = SimCore(scene, CFG, seed=0, jpeg_quality=90)
     writer = SessionWriter(path, CFG.vehicle_id)
     loop = LockStep([core, make_core("estimator", CFG)],
-                    sink=writer.add_message)
+                    sink=lambda key, msg: writer.add(writer.keys[key], encode(msg),
+                                                     msg.header.stamp))
     end = 0
     for seconds, speed in speeds:
         end += int(seconds * 1e9)
@@ -62,7 +63,7 @@ def _rewritten(src: Path, dst: Path, change) -> Path:
         name = _name_of(rec.topic)
         msg = change(name, decode(model_of(name), rec.data, rec.topic))
         if msg is not None:
-            writer.add_message(name, msg)
+            writer.add(rec.topic, encode(msg), msg.header.stamp)
     writer.close()
     return dst
 

@@ -13,6 +13,7 @@ from services.cli import main
 from services.sim import scenario as scenarios
 from services.sim.core import SimCore
 from shared import messages as m
+from shared.codec import encode
 from shared.config import load_config
 from shared.mcapio import SessionWriter
 from tests.training.conftest import MINI
@@ -86,7 +87,7 @@ def test_training_is_deterministic_and_resumes(trained, mini_session, tmp_path):
 def _write(path: Path, messages) -> Path:
     w = SessionWriter(path, "wheelchair")
     for key, msg in messages:
-        w.add_message(key, msg)
+        w.add(f"rca/wheelchair/{key}", encode(msg), msg.header.stamp)
     w.close()
     return path
 

@@ -18,7 +18,7 @@ from services.sim.core import SimCore
 from services.sim.ros2 import SimRobot
 from shared import messages as m
 from shared.camera import PinholeCamera
-from shared.codec import decode
+from shared.codec import decode, encode
 from shared.config import load_config
 from shared.keys import model_of
 from shared.mcapio import SessionWriter, read
@@ -140,7 +140,7 @@ def test_the_imported_bag_builds_the_dataset_of_the_drive_itself(drive, config, 
     own = SessionWriter(tmp_path / "drive.mcap", CFG.vehicle_id)
     for msg in ours:
         if type(msg) in keys:
-            own.add_message(keys[type(msg)], msg)
+            own.add(own.keys[keys[type(msg)]], encode(msg), msg.header.stamp)
     own.close()
     bag = write_bag(tmp_path / "bag", samples, types, StoragePlugin.MCAP)
     assert main(["import", str(bag), "-o", str(tmp_path / "bag.mcap"), "--config", config]) == 0

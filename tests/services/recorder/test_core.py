@@ -13,8 +13,7 @@ from services.recorder.config import RecorderSettings
 from services.recorder.core import RecorderCore, disk_note
 from shared import messages as m
 from shared.codec import encode
-from shared.mcapio import (MAGIC, NotMcapError, SessionWriter, info, read, read_metadata,
-                           recover)
+from shared.mcapio import MAGIC, NotMcapError, info, read, read_metadata, recover
 
 KEY = "rca/wheelchair/sensors/imu"
 
@@ -75,37 +74,6 @@ def test_a_session_file_has_schemas_exact_bytes_and_flags_garbage(tmp_path):
     i = info([path])
     assert i.channels[KEY].count == 101 and i.channels[KEY].invalid == 1
     assert i.channels[KEY].rate() == pytest.approx(200.0)
-
-
-def test_a_message_made_here_is_recorded_as_its_bytes_from_the_bus(tmp_path):
-    """``add_message`` (what the lock-step recordings use) writes what ``add`` writes for the
-    same message's bytes, record for record, counts included, and refuses a message that is
-    not its key's model."""
-    costmap = m.Costmap(header=m.Header(stamp=7, seq=0), resolution=0.1, origin_x=0.0,
-                        origin_y=0.0, cost=np.zeros((1, 2), np.float32), backend="rca",
-                        model_id="m1")
-    made = [("sensors/imu", m.Imu(header=m.Header(stamp=10 ** 9 + i * 5_000_000, seq=i),
-                                  angular_velocity=m.Vector3(),
-                                  linear_acceleration=m.Vector3(z=9.8)))
-            for i in (0, 1, 3)] + [("terrain/costmap", costmap)]
-    files = []
-    for way in ("bytes", "message"):
-        writer = SessionWriter(tmp_path / f"{way}.mcap", "wheelchair")
-        for name, msg in made:
-            if way == "bytes":
-                assert writer.add(writer.keys[name], encode(msg), msg.header.stamp)
-            else:
-                writer.add_message(name, msg)
-        with pytest.raises(TypeError, match="sensors/imu carries Imu, not Costmap"):
-            writer.add_message("sensors/imu", costmap)
-        writer.close()
-        files.append(tmp_path / f"{way}.mcap")
-    as_bytes, as_messages = ([(r.topic, r.log_time, r.publish_time, r.data, r.schema, r.valid)
-                              for r in read([f])] for f in files)
-    assert as_messages == as_bytes and len(as_bytes) == 4
-    assert read_metadata(files[1])[0] == read_metadata(files[0])[0]
-    assert read_metadata(files[1])[0]["rca.missing"] == {"sensors/imu": "1"}
-    assert read_metadata(files[1])[0]["rca.models"] == {"m1": "rca"}
 
 
 def test_flush_interval_bounds_what_a_crash_loses(tmp_path):
