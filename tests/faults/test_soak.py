@@ -1,5 +1,5 @@
-"""The chaos soak, short: ``bench/soak.py`` for 75 s (the secure stack recording, goals
-back and forth, each of the four services killed once, the estop once), and what it
+"""The chaos soak, short: ``bench/soak.py`` for 45 s (the secure stack recording, goals
+12 m apart driven back and forth, each of the four services killed once, the estop once), and what it
 promises over a day: every kill is restarted and serves again, the goals are reached, the
 base confirms the estop, every part of the recording reads back and only a recorder's kill
 leaves a gap in it; and at the end ``rca up`` stops on SIGINT with every process and closes
@@ -16,20 +16,24 @@ import pytest
 from tests.conftest import free_port
 from tests.stack import ROOT
 
+SOAK_SCENE = str(ROOT / "tests" / "data" / "soak.toml")
+
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]   # the stack as processes
 
 
 def test_a_short_soak_restarts_every_kill_and_keeps_the_recording(tmp_path, figures):
     out = tmp_path / "soak.json"
-    # 75 s, a kill every 17 s: the first leg (26 m) with four kills and the estop's 3 s hold
-    # takes 55-60 s of sim time (60.2 s in one CI run: 60 s left no room)
-    done = subprocess.run([sys.executable, "-m", "bench.soak", "--minutes", "1.25",
-                           "--kill-every", "17", "--port", str(free_port()), "--json",
+    # 45 s, a kill every 10 s (the estop half-way between the second and the third): the
+    # first 12 m leg with its kills takes about 20 s of sim time, so a goal is reached with
+    # room; the last kill (at 40 s) has the soak's 30 s of grace to come back
+    done = subprocess.run([sys.executable, "-m", "bench.soak", "--minutes", "0.75",
+                           "--kill-every", "10", "--scenario", SOAK_SCENE,
+                           "--port", str(free_port()), "--json",
                            str(out), "--keep", str(tmp_path / "run")], cwd=ROOT,
                           capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     report = json.loads(out.read_text())
-    figures["soak, 75 s, a kill every 17 s"] = {
+    figures["soak, 45 s, a kill every 10 s"] = {
         "kills": [(k["service"], k.get("back_s"), k.get("stood_s")) for k in report["kills"]],
         "goals reached": report["goals_reached"], "estop": report["estop"],
         "recording gaps": report["recording"]["gaps"]}
