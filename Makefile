@@ -28,7 +28,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	@log=$$(mktemp); types=$$(mktemp); \
-		nice -n 19 $(PY) -m pytest -n auto --dist loadfile --no-loadscope-reorder -m "not realtime" --durations=25 >$$log 2>&1 & \
+		nice -n 19 $(PY) -m pytest -n auto --dist loadfile -m "not realtime" --durations=25 >$$log 2>&1 & \
 		lane=$$!; nice -n 19 $(PY) -m mypy >$$types 2>&1 & checker=$$!; \
 		$(PY) -m pytest -m realtime --durations=10; realtime=$$?; \
 		wait $$lane; sensor=$$?; wait $$checker; mypy=$$?; \

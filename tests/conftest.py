@@ -33,24 +33,6 @@ def pytest_testnodedown(node, error):
     node.config.stash[FIGURE_FILES].update(getattr(node, "workeroutput", {}).get("figure_files", ()))
 
 
-#: the longest files, longest first (seconds of one core each, measured alone): pytest-xdist
-#: (``--dist loadfile --no-loadscope-reorder``) hands files out in collection order, two
-#: ahead per worker, so a long file collected last would run alone at the end of the lane
-LONGEST_FIRST = ("tests/services/planner/test_obstacles.py",       # 77 s
-                 "tests/training/test_train_e2e.py",                # 72 s
-                 "tests/services/sim/test_feel.py",                 # 41 s
-                 "tests/evaluation/test_eval.py",                   # 40 s
-                 "tests/training/test_checks.py",                   # 36 s
-                 "tests/services/planner/test_route.py",            # 28 s
-                 "tests/services/planner/test_core.py",             # 24 s
-                 "tests/shared/test_parallel.py")                   # 19 s
-
-
-def pytest_collection_modifyitems(items):
-    rank = {path: i for i, path in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
-
-
 def pytest_terminal_summary(terminalreporter, config):
     for path in sorted(config.stash[FIGURE_FILES]):
         terminalreporter.write_line(f"figures: {path}")
