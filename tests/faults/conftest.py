@@ -8,6 +8,7 @@ it measured.  The figures go to ``$RCA_FIGURES`` or pytest's temporary folder
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -56,7 +57,10 @@ class Eyes:
             return list(zip(self.arrived[key], self.run.kept[key]))
 
     def msgs(self, key: str, since: float = 0.0) -> list[m.Message]:
-        return [msg for t, msg in self.timed(key) if t >= since]
+        """The messages on ``key`` that arrived at ``since`` (wall) or later: a slice found by
+        bisection (the tests poll this; a copy of every message each time cost seconds)."""
+        with self.lock:
+            return self.run.kept[key][bisect.bisect_left(self.arrived[key], since):]
 
     def stats(self, service: str) -> m.Stats | None:
         mine = [s for s in self.msgs("stats/*") if s.service == service]
@@ -65,7 +69,8 @@ class Eyes:
     # --- the chair --------------------------------------------------------------------------
 
     def truth(self) -> m.GroundTruth:
-        return self.msgs("sim/ground_truth")[-1]
+        with self.lock:
+            return self.run.kept["sim/ground_truth"][-1]
 
     def now(self) -> int:
         """The newest sim stamp, ns."""
@@ -73,7 +78,8 @@ class Eyes:
 
     def speed(self, since: float | None = None) -> float:
         """Speed over the last 0.2 s of ground truth, m/s."""
-        truth = self.msgs("sim/ground_truth")[-11:]
+        with self.lock:
+            truth = self.run.kept["sim/ground_truth"][-11:]
         if len(truth) < 2:
             return 0.0
         a, b = truth[0], truth[-1]
