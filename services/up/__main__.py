@@ -174,14 +174,13 @@ class StackRun:
                                       if self.args.record else ""))
         return True
 
-    def _wait_alive(self, bus, names: list[str], timeout_s: float = 60.0,
-                    poll_s: float = 0.05) -> bool:
+    def _wait_alive(self, bus, names: list[str], timeout_s: float = 60.0) -> bool:
         """Until every one of ``names`` has its liveliness token up.  A liveliness query is
-        answered at once, so the loop pauses ``poll_s`` between them: without the pause it
-        took a core, and the router's time, while the services started."""
+        answered at once, so the loop pauses 50 ms between them: without the pause it took
+        a core, and the router's time, while the services started."""
         deadline = time.monotonic() + timeout_s
         while not set(names) <= set(bus.alive(0.5)):
-            time.sleep(poll_s)
+            time.sleep(0.05)
             self.sup.poll()
             if failed := [n for n in names if self.sup.children[n].gave_up]:
                 self.say(f"{', '.join(failed)} exited before coming up (its log says why)")

@@ -1,9 +1,9 @@
-"""The chaos soak, short: ``bench/soak.py`` for 45 s (the secure stack recording, goals
-12 m apart driven back and forth, each of the four services killed once, the estop once), and what it
-promises over a day: every kill is restarted and serves again, the goals are reached, the
-base confirms the estop, every part of the recording reads back and only a recorder's kill
-leaves a gap in it; and at the end ``rca up`` stops on SIGINT with every process and closes
-the recording.  (``docs/reliability.md`` has the 30-minute run.)"""
+"""The chaos soak, short: ``bench/soak.py`` for 45 s (the secure stack recording, goals 12 m
+apart driven back and forth, each of the four services killed once, the estop once), and
+what it promises over a day: every kill is restarted and serves again, the goals are
+reached, the base confirms the estop, every part of the recording reads back and only a
+recorder's kill leaves a gap in it; and at the end ``rca up`` stops on SIGINT with every
+process and closes the recording.  (``docs/reliability.md`` has the 30-minute run.)"""
 
 from __future__ import annotations
 
@@ -23,9 +23,9 @@ pytestmark = [pytest.mark.integration, pytest.mark.realtime]   # the stack as pr
 
 def test_a_short_soak_restarts_every_kill_and_keeps_the_recording(tmp_path, figures):
     out = tmp_path / "soak.json"
-    # 45 s, a kill every 10 s (the estop half-way between the second and the third): the
-    # first 12 m leg with its kills takes about 20 s of sim time, so a goal is reached with
-    # room; the last kill (at 40 s) has the soak's 30 s of grace to come back
+    # 45 s, a kill every 10 s (the estop at 27.5 s, between the second kill and the third):
+    # a 12 m leg leaves room to reach a goal (2 were reached in a run here); the last kill
+    # (at 40 s) has the soak's 30 s of grace to come back
     done = subprocess.run([sys.executable, "-m", "bench.soak", "--minutes", "0.75",
                            "--kill-every", "10", "--scenario", SOAK_SCENE,
                            "--port", str(free_port()), "--json",
